@@ -1,0 +1,3 @@
+from earlyturn.cli import main
+
+main()

@@ -1,0 +1,1 @@
+"""Verbs of the ``earlyturn`` command, one module per group (see :mod:`earlyturn.cli`)."""
