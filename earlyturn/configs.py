@@ -1,0 +1,457 @@
+"""Named predictor configurations of the experiments, and their TOML files.
+
+A configuration says *what* is evaluated — which kind of predictor (one LSTM
+on all channels, MD-DTW, or the per-sensor LSTMs fused by a combination rule),
+on which feature set, with which sources, context and training budget. It is
+a frozen value; :mod:`earlyturn.experiments` turns it into a model with
+``fit(train)`` / ``predict(test, taus)``. This module knows no torch and fits
+nothing.
+
+The three configurations of ``earlyturn run`` and ``earlyturn evaluate`` are
+
+========= ===================================================================
+``fusion`` per-sensor LSTMs on ``te_10`` (top 10 features *within* each
+           sensor's channels), fused per frame by Dempster's rule with the
+           task-progress context and the previous fused belief
+           (the paper's best, section VI-D, ``TE_10 + prev + context``)
+``lstm``   one LSTM on ``te_10`` over all channels (section VI-B/C)
+``dtw``    MD-DTW with one template per class on ``te_10`` (section VI-C)
+========= ===================================================================
+
+and the experiments add ``lstm_<set>`` for every feature set of experiment 1
+(``raw``, ``te_10/30/50``, ``bte_10/30/50``), ``dtw_<set>`` for experiment 2
+(``raw``, ``te_10/30/50``) and the four fusion configurations of experiment 3
+(``fusion_te_10``, ``fusion_te_10_context``, ``fusion_te_10_prev``,
+``fusion_te_10_prev_context``).
+
+>>> from earlyturn.configs import get_config
+>>> cfg = get_config("fusion")
+>>> cfg.kind, cfg.feature_set, cfg.context.enabled, cfg.prev.enabled
+('fusion', 'te_10', True, True)
+>>> get_config("lstm_bte_30").feature_set
+'bte_30'
+>>> get_config("fusoin")
+Traceback (most recent call last):
+...
+earlyturn.configs.ConfigError: The configuration name of earlyturn.configs.get_config must be one of ...; got 'fusoin' instead.
+
+TOML files (``earlyturn evaluate --config FILE.toml``) override these; the
+schema is in ``docs/cli.md`` and :func:`load_config`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+import tomllib
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+__all__ = [
+    "ConfigError",
+    "LSTMSettings",
+    "DTWSettings",
+    "ContextSettings",
+    "PrevSettings",
+    "ModelConfig",
+    "EvaluationConfig",
+    "NAMED_CONFIGS",
+    "MAIN_CONFIGS",
+    "get_config",
+    "config_names",
+    "parse_feature_set",
+    "load_config",
+    "budget",
+]
+
+KINDS = ("lstm", "dtw", "fusion")
+SELECTIONS = ("per_sensor", "global_split")
+RULES = ("dempster", "conjunctive", "yager", "dubois_prade", "pcr6", "disjunctive",
+         "average", "cautious")
+_FEATURE_SET = re.compile(r"^(raw|te_(\d+)|bte_(\d+))$")
+
+
+class ConfigError(ValueError):
+    """A configuration (named, or from a TOML file) is unknown or malformed.
+
+    Subclasses :class:`ValueError`, so ``except ValueError`` keeps working.
+    """
+
+
+def parse_feature_set(name: str, owner: str = "earlyturn.configs") -> str:
+    """Check a feature-set name (``raw``, ``te_m``, ``bte_m`` with m >= 1).
+
+    >>> parse_feature_set("te_10")
+    'te_10'
+    >>> parse_feature_set("te10")
+    Traceback (most recent call last):
+    ...
+    earlyturn.configs.ConfigError: The feature_set parameter of earlyturn.configs must be 'raw', 'te_<m>' or 'bte_<m>' with m >= 1; got 'te10' instead.
+    """
+    m = _FEATURE_SET.match(str(name))
+    if not m or int(m.group(2) or m.group(3) or 1) < 1:
+        raise ConfigError(f"The feature_set parameter of {owner} must be 'raw', 'te_<m>' or "
+                          f"'bte_<m>' with m >= 1; got {name!r} instead.")
+    return str(name)
+
+
+@dataclass(frozen=True)
+class LSTMSettings:
+    """Training settings of every LSTM of a configuration (paper, section VI-A).
+
+    The paper trains 100,000 iterations of Adam (lr 0.001, batch 128, 32 hidden
+    units); we keep the architecture and optimiser and replace the iteration
+    count by early stopping on a validation split by subject, within
+    ``max_epochs`` (the budget of ``earlyturn run`` is set by :func:`budget`).
+    """
+
+    hidden_size: int = 32
+    lr: float = 1e-3
+    batch_size: int = 128
+    max_epochs: int = 30
+    patience: int = 4
+    val_fraction: float = 0.2
+    threads: int = 1
+
+
+@dataclass(frozen=True)
+class DTWSettings:
+    """MD-DTW settings (paper, section IV-C-2 and eq. 8).
+
+    ``mode`` is ``"paper"`` (prefix against the whole template, eq. 8) or
+    ``"open_end"``. ``max_candidates`` bounds the template search per class:
+    the template (eq. 2) is the medoid of a seeded random sample of at most
+    this many training segments of the class (``None``: all of them, as the
+    paper). The all-pairs search is quadratic in the class size.
+    """
+
+    mode: str = "paper"
+    window: int | None = None
+    max_candidates: int | None = 150
+
+
+@dataclass(frozen=True)
+class ContextSettings:
+    """The task-progress context b_c(requesting) = a + step * t / L (section V-B)."""
+
+    enabled: bool = False
+    a: float = 0.4
+    step: float = 0.2
+
+
+@dataclass(frozen=True)
+class PrevSettings:
+    """The previous fused belief as a source (section V-B).
+
+    ``discount`` is 0 for the paper's undiscounted recursion; a value in
+    (0, 1] moves that fraction of the previous mass to Ω before combining.
+    """
+
+    enabled: bool = False
+    discount: float = 0.0
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """One predictor configuration.
+
+    Parameters
+    ----------
+    name : str
+        Its name in ``results.json``.
+    kind : {"lstm", "dtw", "fusion"}
+        One LSTM on all channels, MD-DTW on all channels, or per-sensor LSTMs
+        fused per frame.
+    feature_set : str
+        ``raw``, ``te_m`` or ``bte_m`` (section VI-B).
+    sources : tuple of str or None
+        Fusion only: the sensors whose LSTMs are fused (None: every sensor of
+        the segments file's ``sensors`` key).
+    selection : {"per_sensor", "global_split"}
+        Fusion only: the top m features within each sensor's channels
+        (default; every sensor keeps m features, so it stands alone under
+        dropout), or the global top m split by sensor (a sensor may get none;
+        it is then left out of the fusion).
+    rule : str
+        Combination rule of :func:`evidence.combine` (``dempster``: the paper).
+    context, prev : ContextSettings, PrevSettings
+        Fusion only: the task-progress context and the temporal recursion.
+    lstm, dtw : LSTMSettings, DTWSettings
+        Training settings.
+    normalization : {"train", "global"}
+        Feature normalisation fitted on the training fold (default) or on all
+        data (the paper's choice, which leaks).
+    seed : int
+        Seed of everything stochastic in the configuration.
+    """
+
+    name: str
+    kind: str
+    feature_set: str = "te_10"
+    sources: tuple[str, ...] | None = None
+    selection: str = "per_sensor"
+    rule: str = "dempster"
+    context: ContextSettings = field(default_factory=ContextSettings)
+    prev: PrevSettings = field(default_factory=PrevSettings)
+    lstm: LSTMSettings = field(default_factory=LSTMSettings)
+    dtw: DTWSettings = field(default_factory=DTWSettings)
+    normalization: str = "train"
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        owner = f"earlyturn.configs.ModelConfig({self.name!r})"
+        if self.kind not in KINDS:
+            raise ConfigError(f"The kind parameter of {owner} must be one of {KINDS}; "
+                              f"got {self.kind!r} instead.")
+        parse_feature_set(self.feature_set, owner)
+        if self.selection not in SELECTIONS:
+            raise ConfigError(f"The selection parameter of {owner} must be one of "
+                              f"{SELECTIONS}; got {self.selection!r} instead.")
+        if self.rule not in RULES:
+            raise ConfigError(f"The rule parameter of {owner} must be one of {RULES}; "
+                              f"got {self.rule!r} instead.")
+        if self.normalization not in ("train", "global"):
+            raise ConfigError(f"The normalization parameter of {owner} must be 'train' or "
+                              f"'global'; got {self.normalization!r} instead.")
+        if self.dtw.mode not in ("paper", "open_end"):
+            raise ConfigError(f"The dtw.mode parameter of {owner} must be 'paper' or "
+                              f"'open_end'; got {self.dtw.mode!r} instead.")
+        if not 0.0 <= float(self.prev.discount) <= 1.0:
+            raise ConfigError(f"The prev.discount parameter of {owner} must be in [0, 1]; "
+                              f"got {self.prev.discount!r} instead.")
+        if self.lstm.max_epochs < 1 or self.lstm.hidden_size < 1 or self.lstm.batch_size < 1:
+            raise ConfigError(f"The lstm settings of {owner} must have max_epochs, hidden_size "
+                              f"and batch_size >= 1; got {self.lstm!r} instead.")
+        if self.sources is not None:
+            object.__setattr__(self, "sources", tuple(str(s) for s in self.sources))
+            if not self.sources:
+                raise ConfigError(f"The sources parameter of {owner} must name at least one "
+                                  f"sensor; got an empty list instead.")
+
+    @property
+    def label(self) -> str:
+        """A human label, e.g. ``TE_10 + prev + context`` (the paper's legend)."""
+        fs = self.feature_set.upper()
+        if self.kind == "fusion":
+            parts = [fs] + (["prev"] if self.prev.enabled else []) + \
+                (["context"] if self.context.enabled else [])
+            return "fusion " + " + ".join(parts)
+        return f"{self.kind.upper()} {fs}"
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-able dict (for ``results.json`` and the model manifest)."""
+        d = dataclasses.asdict(self)
+        if d["sources"] is not None:
+            d["sources"] = list(d["sources"])
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ModelConfig:
+        """Inverse of :meth:`to_dict`."""
+        d = dict(d)
+        for key, typ in (("context", ContextSettings), ("prev", PrevSettings),
+                         ("lstm", LSTMSettings), ("dtw", DTWSettings)):
+            if key in d and isinstance(d[key], dict):
+                d[key] = typ(**d[key])
+        if d.get("sources") is not None:
+            d["sources"] = tuple(d["sources"])
+        return cls(**d)
+
+
+def _named() -> dict[str, ModelConfig]:
+    out: dict[str, ModelConfig] = {}
+    out["fusion"] = ModelConfig("fusion", "fusion", context=ContextSettings(True),
+                                prev=PrevSettings(True))
+    out["lstm"] = ModelConfig("lstm", "lstm")
+    out["dtw"] = ModelConfig("dtw", "dtw")
+    for fs in ("raw", "te_10", "te_30", "te_50", "bte_10", "bte_30", "bte_50"):
+        out[f"lstm_{fs}"] = ModelConfig(f"lstm_{fs}", "lstm", feature_set=fs)
+    for fs in ("raw", "te_10", "te_30", "te_50"):
+        out[f"dtw_{fs}"] = ModelConfig(f"dtw_{fs}", "dtw", feature_set=fs)
+    for suffix, ctx, prev in (("", False, False), ("_context", True, False),
+                              ("_prev", False, True), ("_prev_context", True, True)):
+        name = f"fusion_te_10{suffix}"
+        out[name] = ModelConfig(name, "fusion", context=ContextSettings(ctx),
+                                prev=PrevSettings(prev))
+    return out
+
+
+NAMED_CONFIGS: dict[str, ModelConfig] = _named()
+"""Every named configuration, by name."""
+
+MAIN_CONFIGS: tuple[str, ...] = ("fusion", "lstm", "dtw")
+"""The configurations of ``earlyturn run`` and ``earlyturn evaluate``."""
+
+
+def config_names() -> list[str]:
+    """The names :func:`get_config` knows."""
+    return list(NAMED_CONFIGS)
+
+
+def get_config(name: str, **overrides: Any) -> ModelConfig:
+    """The named configuration, with fields replaced by ``overrides``.
+
+    Raises
+    ------
+    ConfigError
+        For an unknown name, listing the known ones.
+    """
+    if name not in NAMED_CONFIGS:
+        raise ConfigError(f"The configuration name of earlyturn.configs.get_config must be one "
+                          f"of {config_names()}; got {name!r} instead.")
+    cfg = NAMED_CONFIGS[name]
+    return replace(cfg, **overrides) if overrides else cfg
+
+
+def budget(config: ModelConfig, preset: str) -> ModelConfig:
+    """The configuration with the training budget of a preset.
+
+    ``"run"`` keeps ``earlyturn run`` (12 folds x 3 configurations, five LSTMs
+    a fold) within 10 minutes on 2 cores; ``"reproduce"`` allows more epochs
+    and a larger template search; ``"test"`` is tiny (a couple of epochs).
+    """
+    presets = {
+        "run": (LSTMSettings(max_epochs=25, patience=3), 120),
+        "reproduce": (LSTMSettings(max_epochs=40, patience=5), 200),
+        "test": (LSTMSettings(max_epochs=2, patience=1, batch_size=64), 20),
+        "paper": (LSTMSettings(max_epochs=200, patience=20), None),
+    }
+    if preset not in presets:
+        raise ConfigError(f"The preset parameter of earlyturn.configs.budget must be one of "
+                          f"{sorted(presets)}; got {preset!r} instead.")
+    lstm, cand = presets[preset]
+    lstm = replace(lstm, threads=config.lstm.threads)
+    return replace(config, lstm=lstm, dtw=replace(config.dtw, max_candidates=cand))
+
+
+@dataclass(frozen=True)
+class EvaluationConfig:
+    """What ``earlyturn evaluate --config FILE.toml`` evaluates.
+
+    Attributes
+    ----------
+    configs : tuple of ModelConfig
+        The configurations, in report order.
+    taus : tuple of float
+        The prefix fractions τ.
+    preset : str
+        The training budget (:func:`budget`).
+    """
+
+    configs: tuple[ModelConfig, ...]
+    taus: tuple[float, ...] = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0)
+    preset: str = "run"
+
+
+_TOP_KEYS = {"evaluation", "fusion", "lstm", "dtw", "training"}
+_EVAL_KEYS = {"configs", "taus", "preset", "seed"}
+_FUSION_KEYS = {"sources", "feature_set", "selection", "rule", "normalization", "context", "prev"}
+_SINGLE_KEYS = {"feature_set", "normalization"}
+_DTW_KEYS = {"feature_set", "normalization", "mode", "window", "max_candidates"}
+_TRAIN_KEYS = {f.name for f in dataclasses.fields(LSTMSettings)}
+
+
+def _check_keys(table: dict[str, Any], allowed: set[str], where: str, path: Path) -> None:
+    extra = sorted(set(table) - allowed)
+    if extra:
+        raise ConfigError(f"The [{where}] table of the configuration file {path} may only hold "
+                          f"{sorted(allowed)}; got unknown key(s) {extra} instead.")
+
+
+def load_config(path: str | Path) -> EvaluationConfig:
+    """Read an evaluation configuration from a TOML file.
+
+    Every table is optional; what is left out keeps the defaults of the named
+    configurations ``fusion``, ``lstm`` and ``dtw``. Unknown keys are errors.
+
+    .. code-block:: toml
+
+        [evaluation]
+        configs = ["fusion", "lstm", "dtw"]   # which of the three to run
+        taus = [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0]
+        preset = "run"                        # training budget: test, run, reproduce, paper
+        seed = 0
+
+        [fusion]
+        sources = ["myo", "epoc", "kinect"]   # sensors (the file's `sensors` key)
+        feature_set = "te_10"
+        selection = "per_sensor"              # or "global_split"
+        rule = "dempster"
+        context = { enabled = true, a = 0.4, step = 0.2 }
+        prev = { enabled = true, discount = 0.0 }
+
+        [lstm]
+        feature_set = "te_10"
+
+        [dtw]
+        feature_set = "te_10"
+        mode = "paper"                        # or "open_end"
+        max_candidates = 150
+
+        [training]                            # every LSTM
+        hidden_size = 32
+        max_epochs = 25
+        patience = 3
+
+    Raises
+    ------
+    ConfigError
+        Unreadable TOML, unknown tables or keys, bad values — naming the file.
+    """
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ConfigError(f"The configuration file {path} does not exist.") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"The configuration file {path} is not valid TOML: {exc}") from None
+    _check_keys(data, _TOP_KEYS, "top level", path)
+    ev = data.get("evaluation", {})
+    _check_keys(ev, _EVAL_KEYS, "evaluation", path)
+    names = ev.get("configs", list(MAIN_CONFIGS))
+    if not isinstance(names, list) or not names or any(n not in MAIN_CONFIGS for n in names):
+        raise ConfigError(f"The evaluation.configs key of the configuration file {path} must be "
+                          f"a non-empty list drawn from {list(MAIN_CONFIGS)}; got {names!r} "
+                          f"instead.")
+    seed = ev.get("seed", 0)
+    preset = ev.get("preset", "run")
+    taus = ev.get("taus", list(EvaluationConfig.__dataclass_fields__["taus"].default))
+    try:
+        taus = tuple(float(t) for t in taus)
+    except (TypeError, ValueError):
+        raise ConfigError(f"The evaluation.taus key of the configuration file {path} must be a "
+                          f"list of numbers in (0, 1]; got {taus!r} instead.") from None
+    if not taus or any(not 0 < t <= 1 for t in taus) or list(taus) != sorted(set(taus)):
+        raise ConfigError(f"The evaluation.taus key of the configuration file {path} must be an "
+                          f"increasing list of numbers in (0, 1]; got {list(taus)!r} instead.")
+    training = data.get("training", {})
+    _check_keys(training, _TRAIN_KEYS, "training", path)
+    out = []
+    for name in names:
+        base = budget(get_config(name), preset)
+        table = data.get(name, {})
+        allowed = {"fusion": _FUSION_KEYS, "lstm": _SINGLE_KEYS, "dtw": _DTW_KEYS}[name]
+        _check_keys(table, allowed, name, path)
+        kw: dict[str, Any] = {"seed": int(seed)}
+        try:
+            kw["lstm"] = replace(base.lstm, **training)
+            for key in ("feature_set", "normalization", "selection", "rule"):
+                if key in table:
+                    kw[key] = table[key]
+            if "sources" in table:
+                kw["sources"] = tuple(table["sources"])
+            if "context" in table:
+                kw["context"] = ContextSettings(**table["context"])
+            if "prev" in table:
+                kw["prev"] = PrevSettings(**table["prev"])
+            dtw_kw = {k: table[k] for k in ("mode", "window", "max_candidates") if k in table}
+            if dtw_kw:
+                kw["dtw"] = replace(base.dtw, **dtw_kw)
+            out.append(replace(base, **kw))
+        except TypeError as exc:
+            raise ConfigError(f"The [{name}] table of the configuration file {path} is "
+                              f"malformed: {exc}") from None
+        except ConfigError as exc:
+            raise ConfigError(f"In the configuration file {path}: {exc}") from None
+    return EvaluationConfig(configs=tuple(out), taus=taus, preset=preset)
