@@ -1,0 +1,1029 @@
+"""LSTM evidence sources (torch): one recurrent network per sensor, or over all channels.
+
+This module is for turning a learned sequence classifier into an evidence
+source: :class:`LSTMSource` trains an LSTM on labelled, variable-length segments
+and emits one mass per frame on its frame of discernment. It is not a general
+deep-learning toolkit (one layer, one architecture, the paper's
+hyper-parameters) and it does no feature engineering: preprocessing, the filter
+bank and feature selection live in :mod:`predictors.preprocess`,
+:mod:`predictors.filterbank` and :mod:`predictors.features`.
+
+The network is the paper's (Zhou & Wachs, section IV-C-1, eq. 5)::
+
+    f_t = σ(W_f [x_t, h_{t-1}] + b_f)      c_t = f_t ⊙ c_{t-1} + i_t ⊙ g_t
+    i_t = σ(W_i [x_t, h_{t-1}] + b_i)      h_t = o_t ⊙ tanh(c_t)
+    g_t = tanh(W_g [x_t, h_{t-1}] + b_g)   y_t = softmax(W_y h_t + b_y)
+    o_t = σ(W_o [x_t, h_{t-1}] + b_o)
+
+with an output at *every* time step, so that one forward pass gives the
+prediction at every τ. The softmax output ``y_t`` is a Bayesian mass
+(``m({frame[k]}) = y_t[k]``), optionally discounted by a calibrated reliability
+``r`` (``m({frame[k]}) = r·y_t[k]``, ``m(Ω) = 1 - r``).
+
+Missing frames. A frame that is masked (``mask`` / ``dropped``) or entirely
+non-finite (NaN padding after a segment's end, a sensor that delivered nothing)
+gives the vacuous mass, and the recurrent state *skips* it: ``(h, c)`` carry
+over unchanged, exactly as if the frame had been left out of the sequence. The
+batch pass and the streaming :meth:`LSTMSource.step` do the same. A frame with
+only *some* channels non-finite is an error (bridge gaps first, e.g. with
+:mod:`predictors.preprocess`).
+
+Importing this module imports torch; ``import predictors`` does not.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import json
+import math
+import numbers
+import os
+import tempfile
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from evidence.exceptions import EvidenceError, NotFittedError
+from evidence.sources import EvidenceSource, FusionState
+
+__all__ = ["LSTMSource", "ModelFileError", "RELIABILITY_METHODS"]
+
+#: Calibrations of the reliability fitted on the validation split (see :class:`LSTMSource`).
+RELIABILITY_METHODS = ("accuracy", "elouedi", "temperature")
+_TARGETS = ("every_step", "last")
+_FORMAT = "earlyturn.predictors.lstm"
+_FORMAT_VERSION = 1
+_WEIGHTS_NAME = "lstm.pt"
+_CONFIG_NAME = "lstm.json"
+
+
+class ModelFileError(EvidenceError, ValueError):
+    """A saved model file is unreadable, corrupted, or does not match its configuration.
+
+    Attributes
+    ----------
+    path : str
+        The offending file.
+    """
+
+    def __init__(self, path: str | os.PathLike[str], message: str) -> None:
+        super().__init__(f"model file '{os.fspath(path)}': {message}")
+        self.path = os.fspath(path)
+
+
+# ---------------------------------------------------------------------------
+# parameter checks (messages name the parameter, the owner, what was expected and what came)
+# ---------------------------------------------------------------------------
+
+def _bad(param: str, expected: str, got: Any, exc: type[Exception] = ValueError) -> Exception:
+    return exc(f"The {param!r} parameter of LSTMSource must be {expected}. Got {got!r} instead.")
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, numbers.Integral) and not isinstance(v, bool)
+
+
+def _check_pos_int(param: str, v: Any) -> None:
+    if not _is_int(v):
+        raise _bad(param, "a positive int", v, TypeError)
+    if v < 1:
+        raise _bad(param, "a positive int", v)
+
+
+def _resolve_device(device: Any) -> torch.device:
+    if not isinstance(device, (str, torch.device)):
+        raise _bad("device", "a str such as 'cpu', 'cuda' or 'cuda:1'", device, TypeError)
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, ValueError):
+        raise _bad("device", "a torch device string such as 'cpu', 'cuda' or 'cuda:1'", device) from None
+    if dev.type not in ("cpu", "cuda"):
+        raise _bad("device", "'cpu' or 'cuda[:index]'", device)
+    if dev.type == "cuda":
+        if not torch.cuda.is_available():
+            raise ValueError(
+                f"The 'device' parameter of LSTMSource is {device!r}, but CUDA is not available "
+                f"here (torch {torch.__version__}, torch.cuda.is_available() is False). "
+                "Use device='cpu'.")
+        if dev.index is not None and dev.index >= torch.cuda.device_count():
+            raise ValueError(
+                f"The 'device' parameter of LSTMSource is {device!r}, but only "
+                f"{torch.cuda.device_count()} CUDA device(s) are visible.")
+    return dev
+
+
+@contextlib.contextmanager
+def _threads(n: int | None) -> Iterator[None]:
+    """Run torch with ``n`` intra-op threads, restoring the previous count afterwards."""
+    if n is None:
+        yield
+        return
+    old = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(old)
+
+
+# ---------------------------------------------------------------------------
+# the network and its numpy twin
+# ---------------------------------------------------------------------------
+
+class _Net(nn.Module):
+    """One LSTM layer and a linear read-out at every time step (logits)."""
+
+    def __init__(self, n_features: int, hidden_size: int, n_classes: int) -> None:
+        super().__init__()
+        self.lstm = nn.LSTM(n_features, hidden_size, batch_first=True)
+        self.head = nn.Linear(hidden_size, n_classes)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        out, _ = self.lstm(x)
+        return self.head(out)
+
+
+def _expected_shapes(n_features: int, hidden_size: int, n_classes: int) -> dict[str, tuple[int, ...]]:
+    h4 = 4 * hidden_size
+    return {
+        "lstm.weight_ih_l0": (h4, n_features),
+        "lstm.weight_hh_l0": (h4, hidden_size),
+        "lstm.bias_ih_l0": (h4,),
+        "lstm.bias_hh_l0": (h4,),
+        "head.weight": (n_classes, hidden_size),
+        "head.bias": (n_classes,),
+    }
+
+
+def _sigmoid(z: np.ndarray) -> np.ndarray:
+    # tanh form: no overflow warning for large |z|, same value as torch.sigmoid
+    return 0.5 * (1.0 + np.tanh(0.5 * z))
+
+
+def _softmax(z: np.ndarray) -> np.ndarray:
+    e = np.exp(z - z.max(axis=-1, keepdims=True))
+    return e / e.sum(axis=-1, keepdims=True)
+
+
+class _Cell:
+    """The LSTM cell and read-out in float64 numpy, for the per-frame streaming step.
+
+    A torch call costs tens of microseconds of dispatch for a 32-unit cell; two
+    small matrix products in numpy cost a few. Gate order is torch's (i, f, g, o).
+    """
+
+    __slots__ = ("w_ih", "w_hh", "b", "w_y", "b_y", "inv_t", "hidden")
+
+    def __init__(self, weights: dict[str, np.ndarray], temperature: float) -> None:
+        self.w_ih = np.ascontiguousarray(weights["lstm.weight_ih_l0"].astype(np.float64).T)
+        self.w_hh = np.ascontiguousarray(weights["lstm.weight_hh_l0"].astype(np.float64).T)
+        self.b = (weights["lstm.bias_ih_l0"].astype(np.float64)
+                  + weights["lstm.bias_hh_l0"].astype(np.float64))
+        self.w_y = np.ascontiguousarray(weights["head.weight"].astype(np.float64).T)
+        self.b_y = weights["head.bias"].astype(np.float64)
+        self.inv_t = 1.0 / float(temperature)
+        self.hidden = self.w_hh.shape[0]
+
+    def __call__(self, x: np.ndarray, h: np.ndarray, c: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        z = x @ self.w_ih
+        z += h @ self.w_hh
+        z += self.b
+        H = self.hidden
+        i = _sigmoid(z[..., :H])
+        f = _sigmoid(z[..., H:2 * H])
+        g = np.tanh(z[..., 2 * H:3 * H])
+        o = _sigmoid(z[..., 3 * H:])
+        c_new = f * c + i * g
+        h_new = o * np.tanh(c_new)
+        logits = h_new @ self.w_y
+        logits += self.b_y
+        return h_new, c_new, _softmax(logits * self.inv_t)
+
+
+# ---------------------------------------------------------------------------
+# input handling shared by fit, predict_proba, evaluate and step
+# ---------------------------------------------------------------------------
+
+def _missing_frames(x: np.ndarray, param: str) -> np.ndarray:
+    """Frames (all but the last axis) whose channels are all non-finite; error on partial ones."""
+    finite = np.isfinite(x)
+    if finite.all():
+        return np.zeros(x.shape[:-1], dtype=bool)
+    none = ~finite.any(axis=-1)
+    partial = ~finite.all(axis=-1) & ~none
+    if partial.any():
+        where = tuple(int(i) for i in np.argwhere(partial)[0])
+        raise ValueError(
+            f"The {param!r} argument of LSTMSource has a frame with some but not all channels "
+            f"non-finite (first at index {where}). A frame is either complete or entirely missing "
+            "(all NaN); bridge partial gaps before the LSTM (see predictors.preprocess).")
+    return none
+
+
+def _compact(x: np.ndarray, missing: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Move each row's present frames to the front, in order.
+
+    Parameters
+    ----------
+    x : ndarray, shape ``(B, T, C)``
+    missing : ndarray of bool, shape ``(B, T)``
+
+    Returns
+    -------
+    xc : ndarray, shape ``(B, T, C)``
+        Present frames first (zeros after them).
+    order : ndarray of int, shape ``(B, T)``
+        ``xc[b, j] = x[b, order[b, j]]``.
+    counts : ndarray of int, shape ``(B,)``
+        Number of present frames per row.
+    """
+    order = np.argsort(missing, axis=1, kind="stable")
+    counts = (~missing).sum(axis=1)
+    xc = np.take_along_axis(x, order[..., None], axis=1)
+    xc[np.arange(x.shape[1])[None, :] >= counts[:, None]] = 0.0
+    return xc, order, counts
+
+
+# ---------------------------------------------------------------------------
+# the source
+# ---------------------------------------------------------------------------
+
+class LSTMSource(EvidenceSource):
+    """An LSTM over a set of channels, as an evidence source with one mass per frame.
+
+    Parameters
+    ----------
+    name : str
+        Name of the source (e.g. ``"myo"``), used in fusion traces and errors.
+    frame : Frame
+        Its frame of discernment; class label ``k`` <-> ``frame[k]``. At least
+        two hypotheses; the network has ``len(frame)`` outputs.
+    hidden_size : int, default 32
+        LSTM units (the paper: 32).
+    lr : float, default 1e-3
+        Adam learning rate (the paper: 0.001).
+    batch_size : int, default 128
+        Segments per gradient step (the paper: 128).
+    max_epochs : int, default 200
+        Upper bound on passes over the training segments.
+    patience : int, default 10
+        Early stopping: training stops when the validation loss has not
+        improved for this many epochs; the weights of the best epoch are kept.
+        This replaces the paper's fixed 100,000 training iterations (see
+        ``docs/lstm.md`` for the epoch counts it gives).
+    val_fraction : float, default 0.2
+        Fraction of the training *groups* (subjects) held out for early
+        stopping and calibration; at least one group when > 0 and there are
+        two or more groups. 0 trains for ``max_epochs`` without validation.
+    seed : int or None, default 0
+        Seeds the weight initialisation (``torch.manual_seed`` inside a forked
+        RNG, so the global torch RNG is untouched) and the shuffling and split
+        (a numpy ``Generator``). Equal seeds give equal weights on CPU.
+    threads : int or None, default None
+        Torch intra-op threads inside :meth:`fit` and the batch forward pass
+        (restored afterwards); None leaves torch's setting alone.
+    device : str, default "cpu"
+        ``"cpu"``, or ``"cuda"`` / ``"cuda:i"`` (an error when CUDA is absent).
+        The per-frame :meth:`step` always runs on the CPU in numpy.
+    reliability : None, float, or {"accuracy", "elouedi", "temperature"}, default None
+        None: the softmax is a Bayesian mass (the paper). A float ``r`` in
+        [0, 1]: a fixed discount. ``"accuracy"``: ``r`` is the chance-corrected
+        accuracy on the validation split, ``(acc - 1/n) / (1 - 1/n)`` clipped to
+        [0, 1]. ``"elouedi"``: ``r`` minimises the squared distance between the
+        discounted pignistic probabilities and the true labels on the
+        validation split (Elouedi et al. 2004; closed form). ``"temperature"``:
+        a temperature ``T`` minimising the validation negative log-likelihood
+        of ``softmax(z / T)``; the mass stays Bayesian. The fitted values are
+        ``reliability_`` and ``temperature_``.
+    channels : sequence of int or None, default None
+        Indices of the input channels this source reads (e.g. one sensor's
+        columns of a recording with all sensors); None reads them all.
+    target : {"every_step", "last"}, default "every_step"
+        Training target. ``"every_step"``: the segment's label at every valid
+        frame, padding masked out, so that the output at every τ is trained.
+        ``"last"``: the paper's choice, only the output at the last frame.
+
+    Attributes
+    ----------
+    n_features_in_ : int
+        Channels the network reads (after ``channels``).
+    history_ : dict
+        Training record: ``epochs`` run, ``best_epoch`` (1-based), ``stopped_early``,
+        ``iterations`` (gradient steps), per-epoch ``train_loss``, ``val_loss``,
+        ``val_accuracy``, the held-out ``val_groups``, ``n_train``, ``n_val``.
+    reliability_ : float
+        Discount applied to every mass (1 = none).
+    temperature_ : float
+        Softmax temperature (1 = none).
+
+    Notes
+    -----
+    Shapes: :meth:`evaluate` takes ``x`` ``(*lead, T, C)`` and returns a mass
+    with ``batch_shape == (*lead, T)``; :meth:`step` takes ``(*lead, C)`` and
+    returns ``(*lead,)``; :meth:`predict_proba` takes ``(N, L_max, C)`` and
+    returns ``(N, L_max, n_classes)``. Inference runs in float64 (weights
+    trained in float32, cast exactly), so the batch pass and the numpy
+    streaming step agree to rounding (~1e-15), not just to float32 precision.
+
+    References
+    ----------
+    .. [1] S. Hochreiter and J. Schmidhuber, "Long short-term memory", Neural
+       Computation 9(8), 1997.
+    .. [2] T. Zhou and J. P. Wachs, "Early prediction for physical human robot
+       collaboration in the operating room", section IV-C-1 and V-B.
+    .. [3] Z. Elouedi, K. Mercier and P. Smets, "Assessing sensor reliability
+       for multisensor data fusion within the transferable belief model",
+       IEEE Trans. SMC-B 34(1), 2004.
+    .. [4] C. Guo, G. Pleiss, Y. Sun and K. Q. Weinberger, "On calibration of
+       modern neural networks", ICML 2017 (temperature scaling).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> src, _ = LSTMSource.conformance_example()
+    >>> src.predict_proba(np.zeros((2, 5, 3))).shape
+    (2, 5, 2)
+    >>> src.evaluate(np.zeros((4, 3))).batch_shape
+    (4,)
+    """
+
+    streaming = True
+    learned = True
+    stochastic = True
+
+    def __init__(self, name: str, frame: Any, *, hidden_size: int = 32, lr: float = 1e-3,
+                 batch_size: int = 128, max_epochs: int = 200, patience: int = 10,
+                 val_fraction: float = 0.2, seed: int | None = 0, threads: int | None = None,
+                 device: str = "cpu", reliability: float | str | None = None,
+                 channels: Sequence[int] | None = None, target: str = "every_step") -> None:
+        self.name = name
+        self.frame = frame
+        self.hidden_size = hidden_size
+        self.lr = lr
+        self.batch_size = batch_size
+        self.max_epochs = max_epochs
+        self.patience = patience
+        self.val_fraction = val_fraction
+        self.seed = seed
+        self.threads = threads
+        self.device = device
+        self.reliability = reliability
+        self.channels = channels
+        self.target = target
+        self._validate_params()
+        self._weights: dict[str, np.ndarray] | None = None
+        self._net64: _Net | None = None
+        self._cell: _Cell | None = None
+        self._h: np.ndarray | None = None
+        self._c: np.ndarray | None = None
+
+    # -- parameters -------------------------------------------------------------
+    def _validate_params(self) -> None:
+        if not isinstance(self.name, str) or not self.name:
+            raise _bad("name", "a non-empty str", self.name, TypeError)
+        try:
+            n = len(self.frame)
+        except TypeError:
+            raise _bad("frame", "an evidence.Frame", self.frame, TypeError) from None
+        if n < 2:
+            raise _bad("frame", "a Frame of at least 2 hypotheses (one per class)", self.frame)
+        for p in ("hidden_size", "batch_size", "max_epochs", "patience"):
+            _check_pos_int(p, getattr(self, p))
+        if not isinstance(self.lr, numbers.Real) or isinstance(self.lr, bool):
+            raise _bad("lr", "a positive float", self.lr, TypeError)
+        if not (math.isfinite(self.lr) and self.lr > 0):
+            raise _bad("lr", "a positive float", self.lr)
+        vf = self.val_fraction
+        if not isinstance(vf, numbers.Real) or isinstance(vf, bool) or not (0 <= vf < 1):
+            raise _bad("val_fraction", "a float in [0, 1)", vf)
+        if self.seed is not None and not _is_int(self.seed):
+            raise _bad("seed", "an int or None", self.seed, TypeError)
+        if self.threads is not None:
+            _check_pos_int("threads", self.threads)
+        _resolve_device(self.device)
+        r = self.reliability
+        if r is None or (isinstance(r, str) and r in RELIABILITY_METHODS):
+            pass
+        elif isinstance(r, numbers.Real) and not isinstance(r, bool):
+            if not 0 <= r <= 1:
+                raise _bad("reliability", "None, a float in [0, 1] or one of "
+                           f"{RELIABILITY_METHODS}", r)
+        else:
+            raise _bad("reliability", f"None, a float in [0, 1] or one of {RELIABILITY_METHODS}", r)
+        if self.channels is not None:
+            ch = self.channels
+            if isinstance(ch, (str, bytes)) or not isinstance(ch, Sequence) or len(ch) == 0 \
+                    or not all(_is_int(c) and c >= 0 for c in ch) or len(set(ch)) != len(ch):
+                raise _bad("channels", "None or a non-empty sequence of distinct non-negative ints", ch)
+        if self.target not in _TARGETS:
+            raise _bad("target", f"one of {_TARGETS}", self.target)
+
+    @property
+    def n_classes(self) -> int:
+        """Number of classes: ``len(frame)``."""
+        return len(self.frame)
+
+    @property
+    def is_fitted(self) -> bool:
+        """True once :meth:`fit` or :meth:`load` has given the source weights."""
+        return self._weights is not None
+
+    def _require_fitted(self, what: str) -> None:
+        if self._weights is None:
+            raise NotFittedError(
+                f"LSTMSource {self.name!r} is not fitted yet: call fit(X, y, ...) or "
+                f"LSTMSource.load(path) before {what}().")
+
+    def _select(self, x: np.ndarray, param: str) -> np.ndarray:
+        """Pick this source's channels from the last axis and check their number."""
+        if self.channels is not None:
+            if max(self.channels) >= x.shape[-1]:
+                raise ValueError(
+                    f"The {param!r} argument of LSTMSource {self.name!r} has {x.shape[-1]} channels "
+                    f"on its last axis, but the source reads channels {list(self.channels)}.")
+            x = x[..., list(self.channels)]
+        n_in = getattr(self, "n_features_in_", None)
+        if n_in is not None and x.shape[-1] != n_in:
+            raise ValueError(
+                f"The {param!r} argument of LSTMSource {self.name!r} must have {n_in} channels on its "
+                f"last axis (as in fit). Got shape {x.shape} instead.")
+        return x
+
+    # -- training -----------------------------------------------------------------
+    def fit(self, X: np.ndarray, y: np.ndarray, *, lengths: np.ndarray | None = None,
+            groups: np.ndarray | None = None) -> LSTMSource:
+        """Train on labelled segments, with early stopping on held-out groups.
+
+        Parameters
+        ----------
+        X : ndarray, shape ``(N, L_max, C)``
+            Segments, padded with NaN after ``lengths[i]`` frames. Entirely
+            non-finite frames inside a segment are skipped (as in inference).
+        y : ndarray of int, shape ``(N,)``
+            Labels in ``0 .. len(frame) - 1``.
+        lengths : ndarray of int, shape ``(N,)``, optional
+            Segment lengths; by default each segment ends after its last frame
+            with a finite value.
+        groups : ndarray, shape ``(N,)``, optional
+            Group (subject) of each segment. The validation split holds out
+            whole groups, so early stopping measures generalisation to unseen
+            subjects, as the leave-one-subject-out test does. Without groups
+            each segment is its own group.
+
+        Returns
+        -------
+        LSTMSource
+            ``self``, fitted: ``history_``, ``reliability_``, ``temperature_``.
+        """
+        X = np.asarray(X, dtype=np.float64)
+        if X.ndim != 3:
+            raise ValueError(f"The 'X' argument of LSTMSource.fit must have shape (N, L_max, C). "
+                             f"Got shape {X.shape} instead.")
+        N, L, _ = X.shape
+        if N == 0 or L == 0:
+            raise ValueError(f"The 'X' argument of LSTMSource.fit must hold at least one segment "
+                             f"of one frame. Got shape {X.shape} instead.")
+        self.__dict__.pop("n_features_in_", None)  # refit: the channel count may change
+        X = self._select(X, "X")
+        y = np.asarray(y)
+        if y.shape != (N,) or not np.issubdtype(y.dtype, np.integer):
+            raise ValueError(f"The 'y' argument of LSTMSource.fit must be integer labels of shape "
+                             f"({N},). Got {y.dtype} of shape {y.shape} instead.")
+        if y.min() < 0 or y.max() >= self.n_classes:
+            raise ValueError(f"The 'y' argument of LSTMSource.fit must hold labels in 0..{self.n_classes - 1} "
+                             f"(one per hypothesis of {self.frame!r}). Got labels {np.unique(y).tolist()}.")
+        t_idx = np.arange(L)
+        if lengths is None:
+            anyfin = np.isfinite(X).any(axis=-1)
+            lengths = np.where(anyfin.any(axis=1), L - np.argmax(anyfin[:, ::-1], axis=1), 0)
+        lengths = np.asarray(lengths)
+        if lengths.shape != (N,) or not np.issubdtype(lengths.dtype, np.integer) \
+                or lengths.min() < 1 or lengths.max() > L:
+            raise ValueError(f"The 'lengths' argument of LSTMSource.fit must be ints in 1..{L} of "
+                             f"shape ({N},). Got {lengths!r} instead.")
+        pad = t_idx[None, :] >= lengths[:, None]
+        X = np.where(pad[..., None], np.nan, X)
+        missing = _missing_frames(X, "X") | pad
+        Xc, _, counts = _compact(np.nan_to_num(X, nan=0.0), missing)
+        if counts.min() < 1:
+            raise ValueError(f"The 'X' argument of LSTMSource.fit has segment(s) "
+                             f"{np.flatnonzero(counts < 1).tolist()} with no finite frame.")
+        if groups is None:
+            groups = np.arange(N)
+        groups = np.asarray(groups)
+        if groups.shape != (N,):
+            raise ValueError(f"The 'groups' argument of LSTMSource.fit must have shape ({N},). "
+                             f"Got shape {groups.shape} instead.")
+        if self.reliability in RELIABILITY_METHODS:
+            n_groups = len(np.unique(groups))
+            if self.val_fraction == 0 or n_groups < 2:
+                raise ValueError(
+                    f"LSTMSource {self.name!r}: reliability={self.reliability!r} is calibrated on the "
+                    f"validation split, which needs val_fraction > 0 and at least 2 groups. "
+                    f"Got val_fraction={self.val_fraction!r} and {n_groups} group(s).")
+
+        self.n_features_in_ = int(Xc.shape[-1])
+        dev = _resolve_device(self.device)
+        rng = np.random.default_rng(self.seed)
+        train_idx, val_idx, val_groups = self._split(groups, rng)
+        with _threads(self.threads), torch.random.fork_rng(
+                devices=[dev] if dev.type == "cuda" else []):
+            if self.seed is not None:
+                torch.manual_seed(self.seed)
+            net = _Net(self.n_features_in_, self.hidden_size, self.n_classes).to(dev)
+            weights, history = self._train(net, Xc, y, counts, train_idx, val_idx, rng, dev)
+        history["val_groups"] = [g.item() if hasattr(g, "item") else g for g in val_groups]
+        self._set_weights(weights, reliability=1.0, temperature=1.0)
+        self.history_ = history
+        self._calibrate(Xc[val_idx], y[val_idx], counts[val_idx])
+        return self
+
+    def _split(self, groups: np.ndarray, rng: np.random.Generator
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        uniq = np.unique(groups)
+        n_val = 0
+        if self.val_fraction > 0 and len(uniq) >= 2:
+            n_val = min(len(uniq) - 1, max(1, int(round(self.val_fraction * len(uniq)))))
+        val_groups = np.sort(rng.permutation(uniq)[:n_val])
+        is_val = np.isin(groups, val_groups)
+        return np.flatnonzero(~is_val), np.flatnonzero(is_val), val_groups
+
+    def _train(self, net: _Net, Xc: np.ndarray, y: np.ndarray, counts: np.ndarray,
+               train_idx: np.ndarray, val_idx: np.ndarray, rng: np.random.Generator,
+               dev: torch.device) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        L = Xc.shape[1]
+        xt = torch.as_tensor(Xc, dtype=torch.float32, device=dev)
+        yt = torch.as_tensor(y, dtype=torch.long, device=dev)
+        ct = torch.as_tensor(counts, dtype=torch.long, device=dev)
+        steps = torch.arange(L, device=dev)[None, :]
+        if self.target == "every_step":
+            loss_mask = steps < ct[:, None]
+        else:
+            loss_mask = steps == (ct[:, None] - 1)
+        opt = torch.optim.Adam(net.parameters(), lr=self.lr)
+        loss_fn = nn.CrossEntropyLoss(reduction="sum")
+
+        def masked_loss(idx: torch.Tensor) -> tuple[torch.Tensor, int, torch.Tensor, torch.Tensor]:
+            lb = int(ct[idx].max())
+            logits = net(xt[idx, :lb])
+            m = loss_mask[idx, :lb]
+            target = yt[idx][:, None].expand(-1, lb)
+            sel_logits, sel_target = logits[m], target[m]
+            return loss_fn(sel_logits, sel_target), int(m.sum()), sel_logits, sel_target
+
+        val_t = torch.as_tensor(val_idx, device=dev)
+        history: dict[str, Any] = {"train_loss": [], "val_loss": [], "val_accuracy": [],
+                                   "n_train": int(len(train_idx)), "n_val": int(len(val_idx))}
+        best_loss, best_epoch, best_state = math.inf, 0, None
+        iterations, epoch, stopped = 0, 0, False
+        for epoch in range(1, self.max_epochs + 1):
+            net.train()
+            perm = rng.permutation(train_idx)
+            total, n_steps = 0.0, 0
+            for start in range(0, len(perm), self.batch_size):
+                idx = torch.as_tensor(perm[start:start + self.batch_size], device=dev)
+                loss, k, _, _ = masked_loss(idx)
+                opt.zero_grad(set_to_none=True)
+                (loss / k).backward()
+                opt.step()
+                total += float(loss.detach())
+                n_steps += k
+                iterations += 1
+            history["train_loss"].append(total / n_steps)
+            if len(val_idx) == 0:
+                best_epoch = epoch
+                continue
+            net.eval()
+            with torch.no_grad():
+                vloss, k, vlogits, vtarget = masked_loss(val_t)
+                vl = float(vloss) / k
+                acc = float((vlogits.argmax(-1) == vtarget).float().mean())
+            history["val_loss"].append(vl)
+            history["val_accuracy"].append(acc)
+            if vl < best_loss:
+                best_loss, best_epoch = vl, epoch
+                best_state = {k_: v.detach().cpu().clone() for k_, v in net.state_dict().items()}
+            elif epoch - best_epoch >= self.patience:
+                stopped = True
+                break
+        if best_state is None:
+            best_state = {k_: v.detach().cpu().clone() for k_, v in net.state_dict().items()}
+        history.update(epochs=epoch, best_epoch=best_epoch, stopped_early=stopped,
+                       iterations=iterations)
+        return {k_: v.numpy().astype(np.float32) for k_, v in best_state.items()}, history
+
+    def _calibrate(self, Xv: np.ndarray, yv: np.ndarray, counts: np.ndarray) -> None:
+        r = self.reliability
+        if r is None:
+            return
+        if not isinstance(r, str):
+            self.reliability_ = float(r)
+            return
+        L = Xv.shape[1]
+        present = np.arange(L)[None, :] < counts[:, None]
+        logits = self._forward64(Xv, want="logits")[present]  # (S, n)
+        labels = np.broadcast_to(yv[:, None], present.shape)[present]
+        n = self.n_classes
+        if r == "temperature":
+            from scipy.optimize import minimize_scalar
+
+            def nll(log_t: float) -> float:
+                z = logits / math.exp(log_t)
+                z = z - z.max(axis=1, keepdims=True)
+                logp = z - np.log(np.exp(z).sum(axis=1, keepdims=True))
+                return float(-logp[np.arange(len(labels)), labels].mean())
+
+            res = minimize_scalar(nll, bounds=(math.log(0.05), math.log(20.0)), method="bounded")
+            self._set_weights(self._weights, reliability=1.0, temperature=math.exp(res.x))
+            return
+        p = _softmax(logits)
+        if r == "accuracy":
+            acc = float((p.argmax(axis=1) == labels).mean())
+            rel = (acc - 1.0 / n) / (1.0 - 1.0 / n)
+        else:  # elouedi: argmin_r sum ||r p + (1 - r) u - e_y||^2, u uniform
+            a = p - 1.0 / n
+            b = np.eye(n)[labels] - 1.0 / n
+            den = float((a * a).sum())
+            rel = float((a * b).sum()) / den if den > 0 else 0.0
+        self._set_weights(self._weights, reliability=float(np.clip(rel, 0.0, 1.0)),
+                          temperature=self.temperature_)
+
+    def _set_weights(self, weights: dict[str, np.ndarray], *, reliability: float,
+                     temperature: float) -> None:
+        self._weights = weights
+        self.reliability_ = float(reliability)
+        self.temperature_ = float(temperature)
+        self._net64 = None
+        self._cell = _Cell(weights, temperature)
+        self._h = self._c = None
+
+    # -- inference -----------------------------------------------------------------
+    def _get_net64(self) -> _Net:
+        if self._net64 is None:
+            H, C, n = self.hidden_size, self.n_features_in_, self.n_classes
+            net = _Net(C, H, n).to(dtype=torch.float64)
+            net.load_state_dict({k: torch.from_numpy(v.astype(np.float64))
+                                 for k, v in self._weights.items()})
+            net.eval()
+            self._net64 = net.to(_resolve_device(self.device))
+        return self._net64
+
+    def _forward64(self, xc: np.ndarray, want: str = "proba") -> np.ndarray:
+        """One float64 forward pass over compacted rows ``(B, T, C)`` -> ``(B, T, n)``."""
+        if xc.shape[0] == 0 or xc.shape[1] == 0:
+            return np.zeros(xc.shape[:2] + (self.n_classes,))
+        net = self._get_net64()
+        dev = next(net.parameters()).device
+        with _threads(self.threads), torch.no_grad():
+            logits = net(torch.as_tensor(xc, dtype=torch.float64, device=dev))
+            if want == "logits":
+                return logits.cpu().numpy()
+            return torch.softmax(logits / self.temperature_, dim=-1).cpu().numpy()
+
+    def _proba_and_missing(self, x: np.ndarray, mask: np.ndarray | None,
+                           param: str) -> tuple[np.ndarray, np.ndarray]:
+        """Probabilities ``(*lead, T, n)`` (NaN where missing) and the missing mask ``(*lead, T)``."""
+        x = np.asarray(x, dtype=np.float64)
+        if x.ndim < 2:
+            raise ValueError(f"The {param!r} argument of LSTMSource {self.name!r} must have shape "
+                             f"(*lead, T, C). Got shape {x.shape} instead.")
+        x = self._select(x, param)
+        lead_t = x.shape[:-1]
+        missing = _missing_frames(x, param)
+        if mask is not None:
+            mask = np.asarray(mask)
+            if mask.dtype != bool:
+                raise TypeError(f"The 'mask' argument of LSTMSource {self.name!r} must be a bool array. "
+                                f"Got dtype {mask.dtype} instead.")
+            try:
+                missing = missing | np.broadcast_to(mask, lead_t)
+            except ValueError:
+                raise ValueError(f"The 'mask' argument of LSTMSource {self.name!r} must broadcast to "
+                                 f"{lead_t} (x without its channel axis). Got shape {mask.shape} "
+                                 "instead.") from None
+        T, C = x.shape[-2:]
+        xb = np.where(missing[..., None], 0.0, x).reshape(-1, T, C)
+        mb = missing.reshape(-1, T)
+        n = self.n_classes
+        if not mb.any():
+            proba = self._forward64(xb)
+        else:
+            xc, order, counts = _compact(xb, mb)
+            tmax = int(counts.max()) if counts.size else 0
+            pc = self._forward64(xc[:, :tmax])
+            proba = np.full((xb.shape[0], T, n), np.nan)
+            bi, ji = np.nonzero(np.arange(tmax)[None, :] < counts[:, None])
+            proba[bi, order[bi, ji]] = pc[bi, ji]
+        return proba.reshape(lead_t + (n,)), missing
+
+    def predict_proba(self, X: np.ndarray, lengths: np.ndarray | None = None) -> np.ndarray:
+        """Class probabilities at every frame, from one batched forward pass.
+
+        Parameters
+        ----------
+        X : ndarray, shape ``(N, L_max, C)``
+            Segments (or any ``(*lead, T, C)``), NaN-padded.
+        lengths : ndarray of int, shape ``(N,)``, optional
+            Frames at or after ``lengths[i]`` are padding whatever they hold.
+
+        Returns
+        -------
+        ndarray, shape ``(N, L_max, n_classes)``
+            ``softmax(W_y h_t / T)`` at each present frame; NaN at padding and
+            missing frames. The prediction at fraction τ is row
+            ``predictors.evaluation.prefix_index(τ, L)``.
+        """
+        self._require_fitted("predict_proba")
+        mask = None
+        if lengths is not None:
+            X = np.asarray(X)
+            lengths = np.asarray(lengths)
+            if X.ndim < 2 or lengths.shape != X.shape[:-2]:
+                raise ValueError(f"The 'lengths' argument of LSTMSource.predict_proba must have shape "
+                                 f"{X.shape[:-2]} (X's lead axes). Got shape {lengths.shape} instead.")
+            mask = np.arange(X.shape[-2]) >= lengths[..., None]
+        return self._proba_and_missing(X, mask, "X")[0]
+
+    def _mass(self, proba: np.ndarray, missing: np.ndarray) -> Any:
+        """Bayesian (or discounted) mass from probabilities; vacuous where missing."""
+        from evidence._mass import Mass
+
+        n = self.n_classes
+        r = self.reliability_
+        values = np.zeros(missing.shape + (2 ** n,))
+        p = np.where(missing[..., None], 0.0, proba)
+        for k in range(n):
+            values[..., 1 << k] = r * p[..., k]
+        values[..., -1] += np.where(missing, 1.0, 1.0 - r)
+        return Mass(self.frame, values)
+
+    def evaluate(self, x: np.ndarray | None, *, mask: np.ndarray | None = None,
+                 state: FusionState | None = None) -> Any:
+        """One mass per frame: ``x`` ``(*lead, T, C)`` -> ``Mass`` with batch ``(*lead, T)``.
+
+        The mass at frame t uses frames ``0..t`` only. Masked or entirely
+        non-finite frames are vacuous and skipped by the recurrent state.
+        ``state`` is accepted for the interface and not read.
+        """
+        self._require_fitted("evaluate")
+        if x is None:
+            raise ValueError(f"LSTMSource {self.name!r} needs an input array; got x=None.")
+        proba, missing = self._proba_and_missing(x, mask, "x")
+        return self._mass(proba, missing)
+
+    # -- streaming ------------------------------------------------------------------
+    def reset(self, lead: tuple[int, ...] = ()) -> None:
+        """Start a new stream of batch shape ``lead``: ``(h, c) = 0``."""
+        self._require_fitted("reset")
+        lead = tuple(int(i) for i in lead)
+        self._h = np.zeros(lead + (self.hidden_size,))
+        self._c = np.zeros(lead + (self.hidden_size,))
+
+    def step(self, x_t: np.ndarray | None, *, dropped: np.ndarray | bool = False,
+             state: FusionState | None = None) -> Any:
+        """The mass of the next frame: ``x_t`` ``(*lead, C)`` -> ``Mass`` with batch ``lead``.
+
+        Carries ``(h, c)`` across calls (float64 numpy, equal to the batch pass).
+        A dropped or entirely non-finite frame gives the vacuous mass and leaves
+        ``(h, c)`` unchanged. Without a prior :meth:`reset` the stream starts
+        with the lead shape of the first ``x_t``.
+        """
+        self._require_fitted("step")
+        if x_t is None:
+            raise ValueError(f"LSTMSource {self.name!r} needs an input frame; got x_t=None.")
+        x = np.asarray(x_t, dtype=np.float64)
+        if x.ndim < 1:
+            raise ValueError(f"The 'x_t' argument of LSTMSource {self.name!r} must have shape "
+                             f"(*lead, C). Got shape {x.shape} instead.")
+        x = self._select(x, "x_t")
+        lead = x.shape[:-1]
+        if self._h is None:
+            self.reset(lead)
+        elif self._h.shape[:-1] != lead:
+            raise ValueError(f"The 'x_t' argument of LSTMSource {self.name!r} has lead shape {lead}, "
+                             f"but the stream was reset with lead {self._h.shape[:-1]}; call "
+                             "reset(lead) first.")
+        missing = _missing_frames(x, "x_t")
+        if not (dropped is False or (np.ndim(dropped) == 0 and not dropped)):
+            missing = missing | np.broadcast_to(np.asarray(dropped, dtype=bool), lead)
+        if missing.any():
+            x = np.where(missing[..., None], 0.0, x)
+        h, c, p = self._cell(x, self._h, self._c)
+        if missing.any():
+            keep = missing[..., None]
+            h = np.where(keep, self._h, h)
+            c = np.where(keep, self._c, c)
+        self._h, self._c = h, c
+        return self._mass(p, missing)
+
+    # -- persistence -----------------------------------------------------------------
+    def _config(self, weights_name: str) -> dict[str, Any]:
+        params = self.get_params()
+        params["frame"] = list(self.frame)
+        if params["channels"] is not None:
+            params["channels"] = [int(c) for c in params["channels"]]
+        return {
+            "format": _FORMAT,
+            "version": _FORMAT_VERSION,
+            "weights": weights_name,
+            "params": params,
+            "fitted": {
+                "n_features_in_": self.n_features_in_,
+                "n_classes": self.n_classes,
+                "reliability_": self.reliability_,
+                "temperature_": self.temperature_,
+                "history_": getattr(self, "history_", None),
+            },
+            "torch_version": torch.__version__,
+        }
+
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write the weights (``torch.save`` of the ``state_dict``) and a JSON config.
+
+        Parameters
+        ----------
+        path : path-like
+            A file name ending in ``.pt`` (the config goes next to it, same stem,
+            ``.json``), or a directory (created; files ``lstm.pt`` and
+            ``lstm.json``). Each file is written to a temporary name and renamed.
+
+        Returns
+        -------
+        Path
+            The config file, which :meth:`load` accepts (as it accepts the
+            ``.pt`` file or the directory).
+        """
+        self._require_fitted("save")
+        path = Path(path)
+        if path.suffix == ".pt":
+            weights_path, config_path = path, path.with_suffix(".json")
+        else:
+            weights_path, config_path = path / _WEIGHTS_NAME, path / _CONFIG_NAME
+        weights_path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            config_text = json.dumps(self._config(weights_path.name), indent=2)
+        except TypeError as exc:
+            raise TypeError(f"LSTMSource {self.name!r} cannot be saved: its parameters must be "
+                            f"JSON-serialisable (frame hypotheses as str or numbers): {exc}") from None
+        state = {k: torch.from_numpy(v.copy()) for k, v in self._weights.items()}
+        _atomic_write(weights_path, lambda f: torch.save(state, f))
+        _atomic_write(config_path, lambda f: f.write(config_text.encode("utf-8")))
+        return config_path
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str], *, device: str | None = None,
+             threads: int | None = None) -> LSTMSource:
+        """Load a source written by :meth:`save`, without executing code from the files.
+
+        Parameters
+        ----------
+        path : path-like
+            The directory, the ``.pt`` weights file or the ``.json`` config.
+        device, threads : optional
+            Override the saved ``device`` / ``threads`` (e.g. load a CUDA-trained
+            model on a CPU machine).
+
+        Raises
+        ------
+        ModelFileError
+            A file is missing, unreadable, corrupted, of another format, or its
+            tensor shapes do not match the configuration; the message names the file.
+        """
+        path = Path(path)
+        if path.is_dir():
+            config_path = path / _CONFIG_NAME
+        elif path.suffix == ".pt":
+            config_path = path.with_suffix(".json")
+        else:
+            config_path = path
+        try:
+            config = json.loads(config_path.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise ModelFileError(config_path, "no such config file (LSTMSource.save writes one "
+                                 "next to the weights)") from None
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise ModelFileError(config_path, f"not a readable JSON config "
+                                 f"({type(exc).__name__}: {exc})") from None
+        if not isinstance(config, dict) or config.get("format") != _FORMAT:
+            raise ModelFileError(config_path, f"not an LSTMSource config (expected format "
+                                 f"{_FORMAT!r}, got {config.get('format') if isinstance(config, dict) else config!r})")
+        if config.get("version") != _FORMAT_VERSION:
+            raise ModelFileError(config_path, f"format version {config.get('version')!r} is not "
+                                 f"supported (this code reads version {_FORMAT_VERSION})")
+        try:
+            params = dict(config["params"])
+            fitted = config["fitted"]
+            weights_path = config_path.parent / config["weights"]
+            from evidence._frame import Frame
+
+            params["frame"] = Frame(params["frame"])
+            if params.get("channels") is not None:
+                params["channels"] = tuple(params["channels"])
+            if device is not None:
+                params["device"] = device
+            if threads is not None:
+                params["threads"] = threads
+            n_in, n_cls = int(fitted["n_features_in_"]), int(fitted["n_classes"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ModelFileError(config_path, f"incomplete or invalid config "
+                                 f"({type(exc).__name__}: {exc})") from None
+        src = cls(**params)
+        if n_cls != src.n_classes:
+            raise ModelFileError(config_path, f"n_classes is {n_cls} but the frame has "
+                                 f"{src.n_classes} hypotheses")
+        try:
+            state = torch.load(weights_path, map_location="cpu", weights_only=True)
+        except FileNotFoundError:
+            raise ModelFileError(weights_path, "no such weights file") from None
+        except Exception as exc:  # torch raises many types for a damaged zip/pickle
+            raise ModelFileError(weights_path, f"cannot be read as a torch state_dict; it is "
+                                 f"corrupted or not written by LSTMSource.save "
+                                 f"({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})"
+                                 ) from None
+        expected = _expected_shapes(n_in, src.hidden_size, n_cls)
+        if not isinstance(state, dict) or set(state) != set(expected):
+            got = sorted(state) if isinstance(state, dict) else type(state).__name__
+            raise ModelFileError(weights_path, f"expected tensors {sorted(expected)}, got {got}")
+        weights = {}
+        for key, shape in expected.items():
+            t = state[key]
+            if not isinstance(t, torch.Tensor) or tuple(t.shape) != shape:
+                got = tuple(t.shape) if isinstance(t, torch.Tensor) else type(t).__name__
+                raise ModelFileError(weights_path, f"tensor {key!r} has shape {got}, but the config "
+                                     f"(n_features_in_={n_in}, hidden_size={src.hidden_size}, "
+                                     f"n_classes={n_cls}) requires {shape}")
+            arr = t.detach().cpu().numpy().astype(np.float32)
+            if not np.isfinite(arr).all():
+                raise ModelFileError(weights_path, f"tensor {key!r} holds non-finite values")
+            weights[key] = arr
+        src.n_features_in_ = n_in
+        src._set_weights(weights, reliability=float(fitted["reliability_"]),
+                         temperature=float(fitted["temperature_"]))
+        if fitted.get("history_") is not None:
+            src.history_ = fitted["history_"]
+        return src
+
+    # -- pickling (joblib) ----------------------------------------------------------------
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        state["_net64"] = None  # a torch module (maybe on CUDA): rebuilt from _weights on use
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+
+    def __deepcopy__(self, memo: dict[int, Any]) -> LSTMSource:
+        new = type(self).__new__(type(self))
+        memo[id(self)] = new
+        new.__setstate__(copy.deepcopy(self.__getstate__(), memo))
+        return new
+
+    # -- conformance -------------------------------------------------------------------
+    @classmethod
+    def conformance_example(cls) -> tuple[LSTMSource, dict[str, Any]]:
+        """A small fitted source (frame ``{a, b}``, 3 channels) and ``check_source`` kwargs.
+
+        Trains for a few epochs on 24 synthetic segments (4 groups) whose
+        class shows in the sign of channel 0; fast (well under a second).
+        """
+        from evidence._frame import Frame
+
+        X, y, lengths, groups = _toy_segments(n=24, length=8, channels=3, seed=0)
+        src = cls("lstm", Frame(["a", "b"]), hidden_size=8, max_epochs=3, patience=2,
+                  val_fraction=0.25, seed=0, threads=1)
+        src.fit(X, y, lengths=lengths, groups=groups)
+        example = np.random.default_rng(1).normal(size=(2, 6, 3))
+        return src, {"example_input": example}
+
+
+def _toy_segments(n: int, length: int, channels: int, seed: int
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Synthetic NaN-padded segments whose label shows in the sign of channel 0 (tests, docs)."""
+    rng = np.random.default_rng(seed)
+    y = np.arange(n) % 2
+    lengths = rng.integers(max(1, length // 2), length + 1, size=n)
+    X = rng.normal(size=(n, length, channels))
+    X[:, :, 0] += np.where(y == 1, 1.0, -1.0)[:, None]
+    X[np.arange(length)[None, :] >= lengths[:, None]] = np.nan
+    groups = np.arange(n) % 4
+    return X, y, lengths, groups
+
+
+def _atomic_write(path: Path, write: Any) -> None:
+    """Write through a temporary file in the same directory and rename it into place."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
