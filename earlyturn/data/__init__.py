@@ -1,0 +1,53 @@
+"""The operating room as data: recordings, datasets, 20 Hz frames, segments, the simulator.
+
+=========================  ==========================================================
+module                     what it holds
+=========================  ==========================================================
+``channels``               the 50-channel spec: sensors, device streams, rates, kinds
+``xdf``                    XDF writer of our own; strict reader over :mod:`pyxdf`
+``recordings``             :class:`Recording` (streams + events), ``*_events.tsv``
+``align``                  :class:`FrameAligner` (incremental) and :func:`align` (batch)
+``dataset``                BIDS-like layout, ``dataset_description.json``, the cache
+``segment``                the paper's {X_i, y_i} segments from a dataset
+``simulator``              the generative model of ``docs/simulator.md``
+=========================  ==========================================================
+
+Names are loaded lazily, so ``import earlyturn.data`` stays cheap.
+
+>>> from earlyturn.data import CHANNELS, SENSORS
+>>> len(CHANNELS), SENSORS
+(50, ('myo', 'epoc', 'kinect'))
+"""
+
+from __future__ import annotations
+
+import importlib
+
+_EXPORTS = {
+    "CHANNELS": "channels", "SENSORS": "channels", "STREAMS": "channels",
+    "STREAM_ORDER": "channels", "StreamSpec": "channels", "AGGREGATION": "channels",
+    "DataError": "_errors", "XDFError": "_errors", "RecordingError": "_errors",
+    "EventsError": "_errors", "DatasetError": "_errors",
+    "XDFStream": "xdf", "XDFFile": "xdf", "write_xdf": "xdf", "read_xdf": "xdf",
+    "Events": "recordings", "Recording": "recordings", "read_recording": "recordings",
+    "write_recording": "recordings", "read_events": "recordings", "write_events": "recordings",
+    "FrameAligner": "align", "Aligned": "align", "align": "align",
+    "Dataset": "dataset", "open_dataset": "dataset", "default_dataset": "dataset",
+    "default_segments": "dataset",
+    "segment_dataset": "segment", "segment_arrays": "segment",
+    "simulate": "simulator", "SimulatorParams": "simulator",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> object:
+    try:
+        mod = _EXPORTS[name]
+    except KeyError:
+        raise AttributeError(f"module 'earlyturn.data' has no attribute {name!r}") from None
+    return getattr(importlib.import_module(f"{__name__}.{mod}"), name)
+
+
+def __dir__() -> list[str]:
+    return __all__
