@@ -667,7 +667,8 @@ class LSTMSource(EvidenceSource):
     def _get_net64(self) -> _Net:
         if self._net64 is None:
             H, C, n = self.hidden_size, self.n_features_in_, self.n_classes
-            net = _Net(C, H, n).to(dtype=torch.float64)
+            with torch.random.fork_rng(devices=[]):  # the init is overwritten: spare the global RNG
+                net = _Net(C, H, n).to(dtype=torch.float64)
             net.load_state_dict({k: torch.from_numpy(v.astype(np.float64))
                                  for k, v in self._weights.items()})
             net.eval()
@@ -761,7 +762,7 @@ class LSTMSource(EvidenceSource):
         for k in range(n):
             values[..., 1 << k] = r * p[..., k]
         values[..., -1] += np.where(missing, 1.0, 1.0 - r)
-        return Mass(self.frame, values)
+        return Mass(self.frame, values, validate=False)  # valid by construction: softmax, r in [0, 1]
 
     def evaluate(self, x: np.ndarray | None, *, mask: np.ndarray | None = None,
                  state: FusionState | None = None) -> Any:
