@@ -48,6 +48,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from evidence._mass import Mass
 from evidence.exceptions import EvidenceError, NotFittedError
 from evidence.sources import EvidenceSource, FusionState
 
@@ -60,6 +61,7 @@ _FORMAT = "earlyturn.predictors.lstm"
 _FORMAT_VERSION = 1
 _WEIGHTS_NAME = "lstm.pt"
 _CONFIG_NAME = "lstm.json"
+_SINGLETONS = [1 << np.arange(n) for n in range(17)]  # bitmask of {frame[k]} for k < n
 
 
 class ModelFileError(EvidenceError, ValueError):
@@ -160,11 +162,6 @@ def _expected_shapes(n_features: int, hidden_size: int, n_classes: int) -> dict[
     }
 
 
-def _sigmoid(z: np.ndarray) -> np.ndarray:
-    # tanh form: no overflow warning for large |z|, same value as torch.sigmoid
-    return 0.5 * (1.0 + np.tanh(0.5 * z))
-
-
 def _softmax(z: np.ndarray) -> np.ndarray:
     e = np.exp(z - z.max(axis=-1, keepdims=True))
     return e / e.sum(axis=-1, keepdims=True)
@@ -173,37 +170,53 @@ def _softmax(z: np.ndarray) -> np.ndarray:
 class _Cell:
     """The LSTM cell and read-out in float64 numpy, for the per-frame streaming step.
 
-    A torch call costs tens of microseconds of dispatch for a 32-unit cell; two
-    small matrix products in numpy cost a few. Gate order is torch's (i, f, g, o).
+    A torch call costs tens of microseconds of dispatch for a 32-unit cell; a
+    dozen small numpy operations cost a few each. Two exact rewrites make it
+    cheap: the gate rows are reordered from torch's (i, f, g, o) to
+    (i, f, o, g), and the rows of the three sigmoid gates are scaled by 1/2
+    (exact in binary floating point), so that one ``tanh`` over all ``4H``
+    pre-activations gives every gate through ``σ(z) = (1 + tanh(z/2)) / 2``.
     """
 
-    __slots__ = ("w_ih", "w_hh", "b", "w_y", "b_y", "inv_t", "hidden")
+    __slots__ = ("w_x", "w_h", "b", "w_y", "b_y", "hidden")
 
     def __init__(self, weights: dict[str, np.ndarray], temperature: float) -> None:
-        self.w_ih = np.ascontiguousarray(weights["lstm.weight_ih_l0"].astype(np.float64).T)
-        self.w_hh = np.ascontiguousarray(weights["lstm.weight_hh_l0"].astype(np.float64).T)
-        self.b = (weights["lstm.bias_ih_l0"].astype(np.float64)
-                  + weights["lstm.bias_hh_l0"].astype(np.float64))
-        self.w_y = np.ascontiguousarray(weights["head.weight"].astype(np.float64).T)
-        self.b_y = weights["head.bias"].astype(np.float64)
-        self.inv_t = 1.0 / float(temperature)
-        self.hidden = self.w_hh.shape[0]
+        H = weights["lstm.weight_hh_l0"].shape[1]
+        order = np.r_[0:2 * H, 3 * H:4 * H, 2 * H:3 * H]  # (i, f, g, o) -> (i, f, o, g)
+        scale = np.r_[np.full(3 * H, 0.5), np.ones(H)]
+        w_ih = weights["lstm.weight_ih_l0"].astype(np.float64)[order] * scale[:, None]
+        w_hh = weights["lstm.weight_hh_l0"].astype(np.float64)[order] * scale[:, None]
+        b = (weights["lstm.bias_ih_l0"].astype(np.float64)
+             + weights["lstm.bias_hh_l0"].astype(np.float64))[order] * scale
+        self.w_x = np.ascontiguousarray(w_ih.T)
+        self.w_h = np.ascontiguousarray(w_hh.T)
+        self.b = b
+        # the temperature divides the logits: fold it into the read-out
+        self.w_y = np.ascontiguousarray(weights["head.weight"].astype(np.float64).T) / temperature
+        self.b_y = weights["head.bias"].astype(np.float64) / temperature
+        self.hidden = H
 
     def __call__(self, x: np.ndarray, h: np.ndarray, c: np.ndarray
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        z = x @ self.w_ih
-        z += h @ self.w_hh
+        """One step: ``x`` ``(*lead, C)``, ``h``, ``c`` ``(*lead, H)`` -> ``(h, c, p)``."""
+        H3 = 3 * self.hidden
+        z = x @ self.w_x
+        z += h @ self.w_h
         z += self.b
-        H = self.hidden
-        i = _sigmoid(z[..., :H])
-        f = _sigmoid(z[..., H:2 * H])
-        g = np.tanh(z[..., 2 * H:3 * H])
-        o = _sigmoid(z[..., 3 * H:])
-        c_new = f * c + i * g
-        h_new = o * np.tanh(c_new)
+        np.tanh(z, out=z)
+        gates = z[..., :H3]
+        gates *= 0.5
+        gates += 0.5
+        c_new = z[..., self.hidden:2 * self.hidden] * c
+        c_new += z[..., :self.hidden] * z[..., H3:]
+        h_new = np.tanh(c_new)
+        h_new *= z[..., 2 * self.hidden:H3]
         logits = h_new @ self.w_y
         logits += self.b_y
-        return h_new, c_new, _softmax(logits * self.inv_t)
+        logits -= logits.max(axis=-1, keepdims=True)
+        np.exp(logits, out=logits)
+        logits /= logits.sum(axis=-1, keepdims=True)
+        return h_new, c_new, logits
 
 
 # ---------------------------------------------------------------------------
@@ -751,17 +764,20 @@ class LSTMSource(EvidenceSource):
             mask = np.arange(X.shape[-2]) >= lengths[..., None]
         return self._proba_and_missing(X, mask, "X")[0]
 
-    def _mass(self, proba: np.ndarray, missing: np.ndarray) -> Any:
-        """Bayesian (or discounted) mass from probabilities; vacuous where missing."""
-        from evidence._mass import Mass
-
+    def _mass(self, proba: np.ndarray, missing: np.ndarray | None) -> Any:
+        """Bayesian (or discounted) mass from probabilities ``(..., n)``; vacuous where missing."""
         n = self.n_classes
         r = self.reliability_
-        values = np.zeros(missing.shape + (2 ** n,))
-        p = np.where(missing[..., None], 0.0, proba)
-        for k in range(n):
-            values[..., 1 << k] = r * p[..., k]
-        values[..., -1] += np.where(missing, 1.0, 1.0 - r)
+        values = np.zeros(proba.shape[:-1] + (1 << n,))
+        singletons = _SINGLETONS[n] if n < len(_SINGLETONS) else 1 << np.arange(n)
+        if r == 1.0:
+            values[..., singletons] = proba
+        else:
+            values[..., singletons] = r * proba
+            values[..., -1] = 1.0 - r
+        if missing is not None and missing.any():
+            values[missing] = 0.0
+            values[missing, -1] = 1.0
         return Mass(self.frame, values, validate=False)  # valid by construction: softmax, r in [0, 1]
 
     def evaluate(self, x: np.ndarray | None, *, mask: np.ndarray | None = None,
@@ -810,17 +826,22 @@ class LSTMSource(EvidenceSource):
             raise ValueError(f"The 'x_t' argument of LSTMSource {self.name!r} has lead shape {lead}, "
                              f"but the stream was reset with lead {self._h.shape[:-1]}; call "
                              "reset(lead) first.")
+        if np.isfinite(x).all() and (dropped is False or not np.any(dropped)):
+            # the common case, kept lean: one frame per sensor must cost microseconds
+            self._h, self._c, p = self._cell(x, self._h, self._c)
+            return self._mass(p, None)
         missing = _missing_frames(x, "x_t")
         if not (dropped is False or (np.ndim(dropped) == 0 and not dropped)):
-            missing = missing | np.broadcast_to(np.asarray(dropped, dtype=bool), lead)
-        if missing.any():
-            x = np.where(missing[..., None], 0.0, x)
-        h, c, p = self._cell(x, self._h, self._c)
-        if missing.any():
-            keep = missing[..., None]
-            h = np.where(keep, self._h, h)
-            c = np.where(keep, self._c, c)
-        self._h, self._c = h, c
+            try:
+                missing = missing | np.broadcast_to(np.asarray(dropped, dtype=bool), lead)
+            except ValueError:
+                raise ValueError(f"The 'dropped' argument of LSTMSource {self.name!r} must broadcast "
+                                 f"to the lead shape {lead}. Got shape {np.shape(dropped)} "
+                                 "instead.") from None
+        h, c, p = self._cell(np.where(missing[..., None], 0.0, x), self._h, self._c)
+        keep = missing[..., None]
+        self._h = np.where(keep, self._h, h)
+        self._c = np.where(keep, self._c, c)
         return self._mass(p, missing)
 
     # -- persistence -----------------------------------------------------------------
