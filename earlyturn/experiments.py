@@ -1,0 +1,1037 @@
+"""The paper's experiments: predictor models, leave-one-subject-out runs, and their results.
+
+This module turns a :class:`~earlyturn.configs.ModelConfig` into a model with
+the evaluation protocol of :mod:`predictors.evaluation` —
+``fit(train: Segments)`` and ``predict(test: Segments, taus) -> (N, n_taus)``
+labels — and runs the experiments of Zhou & Wachs (section VI) on a
+:class:`~predictors.segments.Segments` set:
+
+1. feature sets ``raw``, ``te_10/30/50``, ``bte_10/30/50``, one LSTM on all
+   channels (section VI-B);
+2. LSTM against MD-DTW on ``raw`` and ``te_10/30/50`` (section VI-C);
+3. the per-sensor LSTMs fused by Dempster's rule: ``TE_10``, ``+ context``,
+   ``+ prev``, ``+ prev + context`` (section VI-D);
+4. sensor dropout (beyond the paper): each sensor lost for the whole test
+   segment, and random dropout of 10 %, 30 %, 50 % of the frames, against the
+   single-sensor LSTMs and the fusion without dropout.
+
+The human baseline of section VI-E cannot be re-run without people; the
+report says so.
+
+Models
+------
+:class:`LSTMModel`
+    :class:`predictors.features.FeaturePipeline` on all channels, then one
+    :class:`predictors.lstm.LSTMSource`; the prediction at τ is the arg-max of
+    its softmax output at ``prefix_index(τ)``.
+:class:`DTWModel`
+    the pipeline, then :class:`predictors.dtw_source.DTWSource` with one
+    template per class (eq. 2); the prediction at τ compares the first τL
+    frames with the templates (eq. 8).
+:class:`FusionModel`
+    one pipeline and one LSTM *per sensor* (``te_m``: the top m features
+    within that sensor's channels, so that every sensor stands alone when the
+    others drop out), their per-frame masses fused with the task-progress
+    context and the previous fused mass by :class:`evidence.Fusion`; the
+    prediction at τ is the decision of the fused mass at ``prefix_index(τ)``.
+
+This module is the application layer: the metrics, folds, parallel runners
+and significance tests are those of :mod:`predictors.evaluation` and
+:mod:`predictors.stats`; the report is :mod:`earlyturn.report`.
+
+References
+----------
+.. [1] T. Zhou and J. P. Wachs, "Early prediction for physical human robot
+   collaboration in the operating room", sections IV-VI.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from earlyturn.configs import (
+    MAIN_CONFIGS,
+    ModelConfig,
+    budget,
+    get_config,
+)
+
+__all__ = [
+    "APP_HYPOTHESES",
+    "TAUS",
+    "ExperimentError",
+    "Scenario",
+    "DROPOUT_SCENARIOS",
+    "make_model",
+    "LSTMModel",
+    "DTWModel",
+    "FusionModel",
+    "check_segments",
+    "evaluate_configs",
+    "summarize",
+    "EXPERIMENTS",
+    "experiment_configs",
+    "run_experiments",
+]
+
+#: The application's frame: label 0 is operating, label 1 is requesting.
+APP_HYPOTHESES = ("operating", "requesting")
+
+#: The paper's prefix fractions τ = 10 %, ..., 100 %.
+TAUS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0)
+
+
+class ExperimentError(ValueError):
+    """An experiment cannot run on the data or the arguments it was given."""
+
+
+# ---------------------------------------------------------------------------------------
+# helpers over the other parts (kept in one place, so the contracts show)
+# ---------------------------------------------------------------------------------------
+
+def frame_for(classes: Iterable[int]) -> Any:
+    """The frame of discernment for class labels ``0 .. K-1``.
+
+    Binary labels get the application's ``Frame(["operating", "requesting"])``;
+    other label sets get ``class_0 .. class_{K-1}``.
+    """
+    from evidence import Frame
+
+    k = int(max(classes)) + 1
+    if k <= 2:
+        return Frame(list(APP_HYPOTHESES))
+    return Frame([f"class_{i}" for i in range(k)])
+
+
+def prefix_positions(lengths: np.ndarray, taus: Sequence[float]) -> np.ndarray:
+    """Frame index of the prediction at each τ, shape ``(N, n_taus)``.
+
+    ``max(1, ceil(τ L - 1e-9)) - 1`` (docs/architecture.md), as
+    :func:`predictors.evaluation.prefix_index`.
+    """
+    from predictors.evaluation import prefix_index
+
+    return np.asarray(prefix_index(np.asarray(lengths), tuple(taus)), dtype=np.int64)
+
+
+def at_taus(per_frame: np.ndarray, lengths: np.ndarray, taus: Sequence[float]) -> np.ndarray:
+    """Pick per-frame values ``(N, L_max, ...)`` at the τ prefixes: ``(N, n_taus, ...)``."""
+    idx = prefix_positions(lengths, taus)
+    rows = np.arange(per_frame.shape[0])[:, None]
+    return per_frame[rows, idx]
+
+
+def _pipeline(cfg: ModelConfig, channels: Sequence[str] | None, feature_set: str | None = None,
+              ) -> Any:
+    from predictors.features import FeaturePipeline
+
+    return FeaturePipeline(feature_set=feature_set or cfg.feature_set,
+                           normalization=cfg.normalization,
+                           channels=None if channels is None else list(channels))
+
+
+def _fit_pipeline(pipe: Any, seg: Any) -> np.ndarray:
+    """Fit ``pipe`` on ``seg`` and return its features ``(N, L_max, m)``."""
+    return np.asarray(pipe.fit_transform(seg.X, seg.lengths, seg.y, list(seg.channels)))
+
+
+def _transform(pipe: Any, seg: Any) -> np.ndarray:
+    return np.asarray(pipe.transform(seg.X, seg.lengths))
+
+
+def _lstm_source(cfg: ModelConfig, name: str, frame: Any, seed: int) -> Any:
+    from predictors.lstm import LSTMSource
+
+    s = cfg.lstm
+    return LSTMSource(name, frame, hidden_size=s.hidden_size, lr=s.lr,
+                      batch_size=s.batch_size, max_epochs=s.max_epochs, patience=s.patience,
+                      val_fraction=s.val_fraction, seed=seed, threads=s.threads)
+
+
+def _padding_mask(lengths: np.ndarray, l_max: int) -> np.ndarray:
+    return np.arange(l_max)[None, :] >= np.asarray(lengths)[:, None]
+
+
+def _sensor_seed(seed: int, i: int) -> int:
+    return int(seed) * 1000 + 17 * (i + 1)
+
+
+# ---------------------------------------------------------------------------------------
+# dropout scenarios (experiment 4)
+# ---------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Scenario:
+    """A test-time condition of a fusion model (experiment 4).
+
+    Attributes
+    ----------
+    name : str
+        ``none`` (all sensors), ``lost:<sensor>`` (that sensor dropped for the
+        whole test segment), ``random:<p>`` (each sensor independently drops
+        bursts of frames, a fraction p of them on average), ``only:<sensor>``
+        (that sensor's LSTM alone, no fusion: the single-sensor result).
+    """
+
+    name: str
+
+    @property
+    def kind(self) -> str:
+        return self.name.split(":", 1)[0]
+
+    @property
+    def arg(self) -> str:
+        return self.name.split(":", 1)[1] if ":" in self.name else ""
+
+    @classmethod
+    def parse(cls, name: str) -> Scenario:
+        kind, _, arg = name.partition(":")
+        if kind == "none" and not arg:
+            return cls(name)
+        if kind in ("lost", "only") and arg:
+            return cls(name)
+        if kind == "random":
+            try:
+                p = float(arg)
+            except ValueError:
+                p = -1.0
+            if 0.0 < p < 1.0:
+                return cls(name)
+        raise ExperimentError(f"The scenario parameter of earlyturn.experiments must be 'none', "
+                              f"'lost:<sensor>', 'only:<sensor>' or 'random:<p>' with 0 < p < 1; "
+                              f"got {name!r} instead.")
+
+
+#: Mean length, in frames, of a random dropout burst (0.25 s at 20 Hz).
+BURST_MEAN = 5.0
+
+
+def random_dropout(shape: tuple[int, int, int], fraction: float, seed: int,
+                   mean_length: float = BURST_MEAN) -> np.ndarray:
+    """Bursty random dropout of every sensor: :meth:`evidence.DropoutSchedule.bursts`.
+
+    Parameters
+    ----------
+    shape : tuple of int
+        ``(N, T, S)``: segments, frames, sensors; every ``(n, s)`` series is
+        an independent two-state (Gilbert-Elliott) chain over ``T`` frames.
+    fraction : float
+        Long-run fraction of dropped frames, in (0, 1).
+    seed : int
+        Seed of the draws.
+    mean_length : float
+        Mean burst length in frames.
+
+    Returns
+    -------
+    ndarray of bool, shape ``shape``
+        True where dropped.
+
+    >>> m = random_dropout((400, 200, 3), 0.3, seed=1)
+    >>> round(float(m.mean()), 1)
+    0.3
+    """
+    from evidence.dropout import DropoutSchedule
+
+    n, t, s = shape
+    names = [f"s{i}" for i in range(s)]
+    sched = DropoutSchedule.bursts(None, rate=float(fraction), mean_length=float(mean_length),
+                                   seed=int(seed))
+    return sched.mask(t, names, lead=(n,))
+
+
+DROPOUT_FRACTIONS = (0.1, 0.3, 0.5)
+
+
+def dropout_scenarios(sensors: Sequence[str]) -> tuple[str, ...]:
+    """The scenarios of experiment 4 for these sensors."""
+    return (("none",) + tuple(f"lost:{s}" for s in sensors)
+            + tuple(f"random:{p}" for p in DROPOUT_FRACTIONS)
+            + tuple(f"only:{s}" for s in sensors))
+
+
+DROPOUT_SCENARIOS = dropout_scenarios
+"""Alias of :func:`dropout_scenarios`."""
+
+
+# ---------------------------------------------------------------------------------------
+# models
+# ---------------------------------------------------------------------------------------
+
+class _Model:
+    """Shared surface of the experiment models (the evaluation protocol)."""
+
+    config: ModelConfig
+
+    def __init__(self, config: ModelConfig) -> None:
+        self.config = config
+        self.info_: dict[str, Any] = {}
+
+    def clone(self) -> _Model:
+        return type(self)(self.config)
+
+    def fit(self, train: Any) -> _Model:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def predict_frames(self, test: Any, scenario: str = "none") -> np.ndarray:
+        """Per-frame labels ``(N, L_max)``; -1 after each segment's length."""
+        raise NotImplementedError  # pragma: no cover
+
+    def predict(self, test: Any, taus: Sequence[float] = TAUS) -> np.ndarray:
+        """Labels at every τ, shape ``(N, n_taus)``."""
+        return at_taus(self.predict_frames(test), test.lengths, taus)
+
+    def predict_scenarios(self, test: Any, taus: Sequence[float],
+                          scenarios: Sequence[str] = ("none",)) -> dict[str, np.ndarray]:
+        """Labels at every τ under each scenario (only ``none`` for single models)."""
+        out = {}
+        for sc in scenarios:
+            if sc != "none":
+                raise ExperimentError(f"The scenarios parameter of {type(self).__name__}."
+                                      f"predict_scenarios supports only 'none' (dropout is a "
+                                      f"fusion experiment); got {sc!r} instead.")
+            out[sc] = self.predict(test, taus)
+        return out
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({self.config.name!r}, {self.config.label!r})"
+
+
+class LSTMModel(_Model):
+    """One LSTM on the features of all channels (sections IV-C-1, VI-B).
+
+    Parameters
+    ----------
+    config : ModelConfig
+        ``kind == "lstm"``.
+    """
+
+    def fit(self, train: Any) -> LSTMModel:
+        cfg = self.config
+        self.frame_ = frame_for(train.y)
+        self.pipeline_ = _pipeline(cfg, None)
+        feats = _fit_pipeline(self.pipeline_, train)
+        self.source_ = _lstm_source(cfg, "lstm", self.frame_, cfg.seed)
+        self.source_.fit(feats, np.asarray(train.y), lengths=np.asarray(train.lengths),
+                         groups=np.asarray(train.subject))
+        self.info_ = {"features": list(getattr(self.pipeline_, "selected", []) or []),
+                      "epochs": _epochs(self.source_)}
+        return self
+
+    def proba_frames(self, test: Any) -> np.ndarray:
+        """Softmax output ``(N, L_max, K)``."""
+        feats = _transform(self.pipeline_, test)
+        return np.asarray(self.source_.predict_proba(feats, np.asarray(test.lengths)))
+
+    def predict_frames(self, test: Any, scenario: str = "none") -> np.ndarray:
+        p = self.proba_frames(test)
+        lab = np.argmax(np.nan_to_num(p, nan=-1.0), axis=-1)
+        return np.where(_padding_mask(test.lengths, p.shape[1]), -1, lab)
+
+
+class DTWModel(_Model):
+    """MD-DTW, one template per class (sections IV-C-2, VI-C, eq. 2 and 8).
+
+    The template search is over a seeded, class-stratified random sample of
+    at most ``config.dtw.max_candidates`` training segments per class (all of
+    them when None, as the paper).
+    """
+
+    def fit(self, train: Any) -> DTWModel:
+        from predictors.dtw_source import DTWSource
+
+        cfg = self.config
+        self.frame_ = frame_for(train.y)
+        self.pipeline_ = _pipeline(cfg, None)
+        feats = _fit_pipeline(self.pipeline_, train)
+        y = np.asarray(train.y)
+        keep = _stratified_sample(y, cfg.dtw.max_candidates, cfg.seed)
+        self.source_ = DTWSource("dtw", self.frame_, mode=cfg.dtw.mode, window=cfg.dtw.window)
+        self.source_.fit(feats[keep], y[keep], lengths=np.asarray(train.lengths)[keep])
+        self.info_ = {"features": list(getattr(self.pipeline_, "selected", []) or []),
+                      "candidates": int(keep.size)}
+        return self
+
+    def predict_frames(self, test: Any, scenario: str = "none") -> np.ndarray:
+        feats = _transform(self.pipeline_, test)
+        lab = np.asarray(self.source_.predict(feats, np.asarray(test.lengths)))
+        lab = np.where(np.isfinite(lab), lab, -1).astype(np.int64) if lab.dtype.kind == "f" \
+            else lab.astype(np.int64)
+        return np.where(_padding_mask(test.lengths, lab.shape[1]), -1, lab)
+
+
+def _stratified_sample(y: np.ndarray, per_class: int | None, seed: int) -> np.ndarray:
+    if per_class is None:
+        return np.arange(y.size)
+    rng = np.random.default_rng(seed)
+    keep = []
+    for k in np.unique(y):
+        idx = np.flatnonzero(y == k)
+        if idx.size > per_class:
+            idx = np.sort(rng.choice(idx, per_class, replace=False))
+        keep.append(idx)
+    return np.sort(np.concatenate(keep))
+
+
+def _epochs(source: Any) -> int | None:
+    hist = getattr(source, "history_", None)
+    if hist is None:
+        return None
+    if isinstance(hist, dict):
+        for key in ("epochs", "n_epochs", "best_epoch"):
+            if key in hist:
+                v = hist[key]
+                return int(v if np.isscalar(v) else len(v))
+        for v in hist.values():
+            if isinstance(v, list | tuple):
+                return len(v)
+        return None
+    try:
+        return len(hist)
+    except TypeError:
+        return None
+
+
+class FusionModel(_Model):
+    """Per-sensor LSTMs fused per frame by a combination rule (sections V, VI-D).
+
+    Each sensor gets its own feature pipeline and LSTM; with
+    ``selection="per_sensor"`` (default) ``te_m`` keeps the top m features
+    *within* the sensor's channels; with ``"global_split"`` the global top m
+    are split by sensor (equal to a within-sensor top ``m_s`` for the m_s of
+    them that fall on sensor s, since the χ² ranking is per feature), and a
+    sensor with none is left out. The fusion adds
+    :class:`context.task_progress.TaskProgress` (``a + step t / L``) and
+    :class:`context.recursion.TemporalRecursion` (the previous fused mass)
+    when the configuration asks, and combines by ``config.rule``.
+    """
+
+    def fit(self, train: Any) -> FusionModel:
+        cfg = self.config
+        self.frame_ = frame_for(train.y)
+        available = list(train.sensor_names)
+        sensors = list(cfg.sources) if cfg.sources is not None else available
+        unknown = [s for s in sensors if s not in available]
+        if unknown:
+            raise ExperimentError(f"The sources parameter of configuration {cfg.name!r} names "
+                                  f"sensors {unknown} that the segments do not have; the "
+                                  f"segments' sensors are {available}.")
+        counts = self._feature_counts(train, sensors)
+        self.sensors_: list[str] = []
+        self.pipelines_: dict[str, Any] = {}
+        self.sources_: dict[str, Any] = {}
+        self.info_ = {"features": {}, "epochs": {}}
+        for i, s in enumerate(sensors):
+            fs = counts[s]
+            if fs is None:
+                continue
+            seg = train.select_sensor(s)
+            pipe = _pipeline(cfg, list(seg.channels), feature_set=fs)
+            feats = _fit_pipeline(pipe, seg)
+            src = _lstm_source(cfg, s, self.frame_, _sensor_seed(cfg.seed, i))
+            src.fit(feats, np.asarray(train.y), lengths=np.asarray(train.lengths),
+                    groups=np.asarray(train.subject))
+            self.sensors_.append(s)
+            self.pipelines_[s] = pipe
+            self.sources_[s] = src
+            self.info_["features"][s] = list(getattr(pipe, "selected", []) or [])
+            self.info_["epochs"][s] = _epochs(src)
+        if not self.sensors_:
+            raise ExperimentError(f"Configuration {cfg.name!r}: no sensor received a feature "
+                                  f"(selection {cfg.selection!r}, feature set "
+                                  f"{cfg.feature_set!r}).")
+        return self
+
+    def _feature_counts(self, train: Any, sensors: list[str]) -> dict[str, str | None]:
+        cfg = self.config
+        if cfg.selection == "per_sensor" or cfg.feature_set == "raw":
+            return {s: cfg.feature_set for s in sensors}
+        chans = [c for s in sensors for c in train.sensor_channels(s)]
+        seg = train.select_channels(chans)
+        pipe = _pipeline(cfg, chans)
+        _fit_pipeline(pipe, seg)
+        prefix, _ = cfg.feature_set.split("_")
+        out: dict[str, str | None] = {}
+        for s in sensors:
+            own = set(train.sensor_channels(s))
+            n = sum(1 for f in pipe.selected if f.split("+", 1)[0] in own)
+            out[s] = f"{prefix}_{n}" if n else None
+        return out
+
+    # -- the fusion ------------------------------------------------------------------
+    def fusion(self) -> Any:
+        """The :class:`evidence.Fusion` of this model's sources."""
+        from evidence import Fusion
+
+        cfg = self.config
+        sources: list[Any] = [self.sources_[s] for s in self.sensors_]
+        if cfg.context.enabled:
+            from context.task_progress import TaskProgress
+
+            sources.append(TaskProgress(self.frame_, a=cfg.context.a, step=cfg.context.step))
+        if cfg.prev.enabled:
+            from context.recursion import TemporalRecursion
+
+            kw = {"discount": cfg.prev.discount} if cfg.prev.discount else {}
+            sources.append(TemporalRecursion(self.frame_, **kw))
+        return Fusion(self.frame_, sources, rule=cfg.rule)
+
+    def features(self, test: Any) -> dict[str, np.ndarray]:
+        """Per-sensor features of ``test``, ``sensor -> (N, L_max, m_s)``."""
+        return {s: _transform(self.pipelines_[s], test.select_sensor(s)) for s in self.sensors_}
+
+    def sensor_mask(self, test: Any, scenario: str, seed: int | None = None) -> np.ndarray:
+        """Dropped frames per sensor, ``(N, L_max, n_sensors)`` (padding included)."""
+        sc = Scenario.parse(scenario)
+        n, l_max = len(test.lengths), int(test.X.shape[1])
+        mask = np.repeat(_padding_mask(test.lengths, l_max)[:, :, None], len(self.sensors_), 2)
+        if sc.kind == "lost":
+            if sc.arg not in self.sensors_:
+                raise ExperimentError(f"Scenario {scenario!r}: sensor {sc.arg!r} is not one of "
+                                      f"this model's sensors {self.sensors_}.")
+            mask[:, :, self.sensors_.index(sc.arg)] = True
+        elif sc.kind == "random":
+            s = self.config.seed if seed is None else seed
+            mask |= random_dropout((n, l_max, len(self.sensors_)), float(sc.arg), seed=s + 7919)
+        return mask
+
+    def run(self, test: Any, scenario: str = "none", seed: int | None = None) -> Any:
+        """The fusion trace over the test segments, batch ``(N, L_max)``."""
+        fusion = self.fusion()
+        names = [src.name for src in fusion.sources] if hasattr(fusion, "sources") else None
+        smask = self.sensor_mask(test, scenario, seed)
+        n_src = len(self.sensors_) + int(self.config.context.enabled) + \
+            int(self.config.prev.enabled)
+        mask = np.zeros(smask.shape[:2] + (n_src,), dtype=bool)
+        mask[:, :, :len(self.sensors_)] = smask
+        del names
+        return fusion.run(self.features(test), dropout=mask, lengths=np.asarray(test.lengths))
+
+    def predict_frames(self, test: Any, scenario: str = "none") -> np.ndarray:
+        sc = Scenario.parse(scenario)
+        pad = _padding_mask(test.lengths, int(test.X.shape[1]))
+        if sc.kind == "only":
+            if sc.arg not in self.sensors_:
+                raise ExperimentError(f"Scenario {scenario!r}: sensor {sc.arg!r} is not one of "
+                                      f"this model's sensors {self.sensors_}.")
+            pipe, src = self.pipelines_[sc.arg], self.sources_[sc.arg]
+            feats = _transform(pipe, test.select_sensor(sc.arg))
+            p = np.asarray(src.predict_proba(feats, np.asarray(test.lengths)))
+            lab = np.argmax(np.nan_to_num(p, nan=-1.0), axis=-1)
+            return np.where(pad, -1, lab)
+        trace = self.run(test, scenario)
+        lab = decisions(trace.fused)
+        return np.where(pad, -1, lab)
+
+    def predict_scenarios(self, test: Any, taus: Sequence[float],
+                          scenarios: Sequence[str] = ("none",)) -> dict[str, np.ndarray]:
+        return {sc: at_taus(self.predict_frames(test, sc), test.lengths, taus)
+                for sc in scenarios}
+
+    # -- persistence (for replay) -------------------------------------------------------
+    def save(self, directory: str | Path, extra: dict[str, Any] | None = None) -> Path:
+        """Write the pipelines, the LSTMs and a ``manifest.json`` to ``directory``.
+
+        Layout: ``manifest.json``, ``<sensor>/pipeline.json``,
+        ``<sensor>/lstm/`` (what :meth:`LSTMSource.save` writes). Nothing is
+        pickled; :func:`load_fusion_model` reads it back.
+        """
+        d = Path(directory)
+        d.mkdir(parents=True, exist_ok=True)
+        for s in self.sensors_:
+            (d / s).mkdir(exist_ok=True)
+            self.pipelines_[s].save(d / s / "pipeline.json")
+            self.sources_[s].save(d / s / "lstm")
+        manifest = {
+            "format": "earlyturn.models/1",
+            "config": self.config.to_dict(),
+            "frame": list(self.frame_),
+            "sensors": self.sensors_,
+            "channels": {s: list(self.pipelines_[s].channels) if getattr(
+                self.pipelines_[s], "channels", None) is not None else None
+                for s in self.sensors_},
+            "features": self.info_.get("features", {}),
+            **(extra or {}),
+        }
+        _atomic_write(d / "manifest.json", json.dumps(manifest, indent=2, default=_jsonable))
+        return d
+
+
+def load_fusion_model(directory: str | Path) -> FusionModel:
+    """Read back a :class:`FusionModel` written by :meth:`FusionModel.save`.
+
+    Raises
+    ------
+    ExperimentError
+        When the directory has no manifest, or it is not a model manifest.
+    """
+    from predictors.features import FeaturePipeline
+    from predictors.lstm import LSTMSource
+
+    from evidence import Frame
+
+    d = Path(directory)
+    path = d / "manifest.json"
+    if not path.is_file():
+        raise ExperimentError(f"The models directory {d} has no manifest.json; write one with "
+                              f"`earlyturn run` (it saves DIR/models).")
+    try:
+        manifest = json.loads(path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as exc:
+        raise ExperimentError(f"The model manifest {path} is not valid JSON: {exc}") from None
+    if manifest.get("format") != "earlyturn.models/1":
+        raise ExperimentError(f"The model manifest {path} must have format "
+                              f"'earlyturn.models/1'; got {manifest.get('format')!r} instead.")
+    model = FusionModel(ModelConfig.from_dict(manifest["config"]))
+    model.frame_ = Frame(manifest["frame"])
+    model.sensors_ = list(manifest["sensors"])
+    model.pipelines_ = {s: FeaturePipeline.load(d / s / "pipeline.json") for s in model.sensors_}
+    model.sources_ = {s: LSTMSource.load(d / s / "lstm") for s in model.sensors_}
+    model.info_ = {"features": manifest.get("features", {}), "manifest": manifest}
+    return model
+
+
+def decisions(mass: Any) -> np.ndarray:
+    """Arg-max of the pignistic probability of each mass of a batch (ties: lowest label)."""
+    from evidence import decide
+
+    return np.asarray(decide(mass, method="pignistic"), dtype=np.int64)
+
+
+def _jsonable(o: Any) -> Any:
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, Path):
+        return str(o)
+    if isinstance(o, tuple):
+        return list(o)
+    raise TypeError(f"not JSON-serialisable: {type(o).__name__}")
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def make_model(config: ModelConfig | str) -> _Model:
+    """The model of a configuration (or of a configuration name)."""
+    if isinstance(config, str):
+        config = get_config(config)
+    return {"lstm": LSTMModel, "dtw": DTWModel, "fusion": FusionModel}[config.kind](config)
+
+
+# ---------------------------------------------------------------------------------------
+# checks before any training
+# ---------------------------------------------------------------------------------------
+
+def check_segments(segments: Any, taus: Sequence[float] = TAUS,
+                   configs: Sequence[ModelConfig] = ()) -> list[Any]:
+    """Everything that can be wrong with the input, before any training starts.
+
+    The generic checks — one subject only (no fold possible), a class missing
+    from a training fold, segments shorter than the smallest τ allows, NaN
+    channels — are :func:`predictors.evaluation.validate_for_evaluation`'s;
+    this adds the configuration checks (sensors the file lacks, a fusion
+    configuration on a file with one sensor only is allowed).
+
+    Returns
+    -------
+    list of predictors.evaluation.Fold
+        The leave-one-subject-out folds.
+
+    Raises
+    ------
+    predictors.evaluation.EvaluationError, predictors.segments.InvalidSegmentsError
+        Bad segments.
+    ExperimentError
+        A configuration that cannot run on these segments.
+    """
+    from predictors.evaluation import validate_for_evaluation
+
+    for cfg in configs:
+        if cfg.kind == "fusion" and cfg.sources is not None:
+            missing = [s for s in cfg.sources if s not in segments.sensor_names]
+            if missing:
+                raise ExperimentError(f"The sources of configuration {cfg.name!r} name sensors "
+                                      f"{missing} that the segments file does not have; its "
+                                      f"'sensors' key holds {list(segments.sensor_names)}.")
+    return list(validate_for_evaluation(segments, tuple(taus)))
+
+
+# ---------------------------------------------------------------------------------------
+# the cross-validation
+# ---------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class _Task:
+    config: ModelConfig
+    fold: int
+    subject: Any
+    train: np.ndarray
+    test: np.ndarray
+    taus: tuple[float, ...]
+    scenarios: tuple[str, ...]
+    save_dir: str | None
+
+
+def _run_task(segments: Any, task: _Task) -> dict[str, Any]:
+    """Fit on the training fold, predict the test fold: one unit of parallel work."""
+    try:
+        import torch
+
+        torch.set_num_threads(max(1, task.config.lstm.threads))
+    except ImportError:  # pragma: no cover - torch is a dependency
+        pass
+    t0 = time.perf_counter()
+    train, test = segments.subset(task.train), segments.subset(task.test)
+    model = make_model(task.config).fit(train)
+    t_fit = time.perf_counter() - t0
+    preds = model.predict_scenarios(test, task.taus, task.scenarios)
+    if task.save_dir is not None and isinstance(model, FusionModel):
+        model.save(task.save_dir, extra={"test_subject": task.subject, "fold": task.fold,
+                                         "trained_on": "all subjects but the test subject"})
+    return {"config": task.config.name, "fold": task.fold, "subject": task.subject,
+            "test": task.test, "predictions": preds, "info": model.info_,
+            "fit_seconds": t_fit, "seconds": time.perf_counter() - t0}
+
+
+def _run_parallel(segments: Any, items: list[Any], backend: str, n_jobs: int,
+                  scheduler: str | None, progress: Any) -> list[Any]:
+    from predictors.parallel import run_folds
+
+    return list(run_folds(_run_task, items, backend=backend, n_jobs=n_jobs, scheduler=scheduler,
+                          shared=segments, progress=progress, label="folds x configurations"))
+
+
+def evaluate_configs(segments: Any, configs: Sequence[ModelConfig | str],
+                     taus: Sequence[float] = TAUS, *, n_jobs: int = 2, backend: str = "joblib",
+                     scheduler: str | None = None, scenarios: dict[str, Sequence[str]] | None = None,
+                     save_models: str | Path | None = None, save_fold: int = 0,
+                     progress: bool | Callable[[int, int], None] | None = None) -> dict[str, Any]:
+    """Leave-one-subject-out evaluation of several configurations.
+
+    Every configuration is fitted per fold on the training subjects only
+    (a fresh model per fold) and predicts the test subject at every τ. Folds
+    and configurations run in parallel (``backend="joblib"``: local
+    processes; ``"dask"``: the cluster at ``scheduler``).
+
+    Parameters
+    ----------
+    segments : Segments
+        The data; grouping by ``subject``.
+    configs : sequence of ModelConfig or str
+        Configurations (or names of :data:`earlyturn.configs.NAMED_CONFIGS`).
+    taus : sequence of float
+        Prefix fractions.
+    n_jobs, backend, scheduler
+        Passed to :func:`predictors.parallel.run_folds`.
+    scenarios : dict, optional
+        ``config name -> scenarios`` (fusion only; see :class:`Scenario`);
+        every configuration gets ``("none",)`` otherwise.
+    save_models : path, optional
+        Directory where the fusion models of fold ``save_fold`` are written
+        (``<save_models>/<config name>/``) for ``earlyturn replay``.
+    progress : bool or callable, optional
+        ``True`` for a rich progress bar, or ``progress(done, total)``.
+
+    Returns
+    -------
+    dict
+        ``{"taus", "folds" (subjects), "configs": {name: {scenario: summary}},
+        "raw": per-task records}``; see :func:`summarize`.
+
+    Raises
+    ------
+    ExperimentError, predictors.segments.InvalidSegmentsError
+        Before any training, for bad input (see :func:`check_segments`).
+    """
+    cfgs = [get_config(c) if isinstance(c, str) else c for c in configs]
+    names = [c.name for c in cfgs]
+    if len(set(names)) != len(names):
+        raise ExperimentError(f"The configs parameter of earlyturn.experiments.evaluate_configs "
+                              f"must have unique names; got {names} instead.")
+    taus = tuple(float(t) for t in taus)
+    scenarios = dict(scenarios or {})
+    for name, scs in scenarios.items():
+        if name not in names:
+            raise ExperimentError(f"The scenarios parameter of evaluate_configs names "
+                                  f"configuration {name!r}, which is not among {names}.")
+        for sc in scs:
+            Scenario.parse(sc)
+    folds = check_segments(segments, taus, cfgs)
+    tasks = []
+    for cfg in cfgs:
+        scs = tuple(scenarios.get(cfg.name, ("none",)))
+        if "none" not in scs:
+            scs = ("none",) + scs
+        if cfg.kind != "fusion" and scs != ("none",):
+            raise ExperimentError(f"Dropout scenarios apply to fusion configurations only; "
+                                  f"{cfg.name!r} is {cfg.kind!r}.")
+        for i, fold in enumerate(folds):
+            subj, tr, te = fold.test_group, np.asarray(fold.train), np.asarray(fold.test)
+            save = None
+            if save_models is not None and cfg.kind == "fusion" and i == save_fold:
+                save = str(Path(save_models) / cfg.name)
+            tasks.append(_Task(cfg, i, subj, tr, te, taus, scs, save))
+    t0 = time.perf_counter()
+    records = _run_parallel(segments, tasks, backend, n_jobs, scheduler, progress)
+    wall = time.perf_counter() - t0
+    return summarize(segments, cfgs, folds, records, taus, wall_seconds=wall)
+
+
+def summarize(segments: Any, configs: Sequence[ModelConfig], folds: list[Any],
+              records: list[dict[str, Any]], taus: Sequence[float],
+              wall_seconds: float | None = None) -> dict[str, Any]:
+    """Metrics per fold and mean ± standard error over folds, per configuration and scenario.
+
+    Per fold, :func:`predictors.evaluation.fold_metrics` (F1 at every τ with
+    positive class 1, PoF and PoC per segment — 1.0 when never correct —
+    averaged over the fold's test segments of both classes, accuracy,
+    earliness and their harmonic mean) and the exact chance baselines of
+    :func:`~predictors.evaluation.chance_metrics`; over folds,
+    :func:`predictors.evaluation.summarize` (mean, and standard error = sample
+    standard deviation / sqrt(number of folds)).
+
+    Returns
+    -------
+    dict
+        ``taus``, ``folds`` (test subjects in fold order), ``configs``:
+        ``name -> {"config", "scenarios": {scenario: entry}, "predictions",
+        "tests"}`` where an entry holds ``f1``, ``accuracy`` (``mean``/``se``
+        lists), ``pof``, ``poc``, ``earliness``, ``harmonic_mean``
+        (``mean``/``se``), ``folds`` (per-fold records); ``chance``.
+    """
+    from predictors import evaluation as E
+
+    y = np.asarray(segments.y)
+    taus = tuple(float(t) for t in taus)
+    out: dict[str, Any] = {}
+    chance = None
+    for cfg in configs:
+        recs = sorted((r for r in records if r["config"] == cfg.name), key=lambda r: r["fold"])
+        per_scenario: dict[str, Any] = {}
+        for sc in recs[0]["predictions"]:
+            results = []
+            for r in recs:
+                te, tr = np.asarray(r["test"]), np.asarray(folds[r["fold"]].train)
+                pred = np.asarray(r["predictions"][sc])
+                results.append(E.FoldResult(
+                    fold=r["fold"], test_group=_jsonable_key(r["subject"]), test_index=te,
+                    y_true=y[te], predictions=pred, scores=None,
+                    metrics=E.fold_metrics(y[te], pred, taus),
+                    chance={st: E.chance_metrics(y[te], y[tr], taus, strategy=st)
+                            for st in E.CHANCE_STRATEGIES}))
+            summ = E.summarize(results)
+            if chance is None:
+                chance = summ["chance"]
+            per_scenario[sc] = _entry(summ, results, recs if sc == "none" else None)
+        out[cfg.name] = {"config": cfg, "scenarios": per_scenario,
+                         "predictions": {r["fold"]: r["predictions"] for r in recs},
+                         "tests": {r["fold"]: np.asarray(r["test"]) for r in recs}}
+    return {"taus": list(taus), "folds": [_jsonable_key(f.test_group) for f in folds],
+            "configs": out, "chance": chance, "wall_seconds": wall_seconds}
+
+
+def _jsonable_key(v: Any) -> Any:
+    return v.item() if isinstance(v, np.generic) else v
+
+
+def _ms(d: dict[str, Any]) -> dict[str, Any]:
+    return {"mean": d["mean"], "se": d["se"]}
+
+
+def _entry(summ: dict[str, Any], results: list[Any], recs: list[dict[str, Any]] | None
+           ) -> dict[str, Any]:
+    rows = []
+    for k, fr in enumerate(results):
+        m = fr.metrics
+        row = {"fold": fr.fold, "subject": fr.test_group, "n_test": m["n"], "f1": m["f1"],
+               "accuracy": m["accuracy"], "pof": m["pof"], "poc": m["poc"],
+               "earliness": m["early"]["earliness"], "harmonic_mean": m["early"]["hm"],
+               "pof_by_class": m["pof_by_class"], "poc_by_class": m["poc_by_class"]}
+        if recs is not None:
+            row["info"] = recs[k]["info"]
+            row["fit_seconds"] = recs[k]["fit_seconds"]
+        rows.append(row)
+    return {"f1": _ms(summ["f1"]), "accuracy": _ms(summ["accuracy"]), "pof": _ms(summ["pof"]),
+            "poc": _ms(summ["poc"]), "earliness": _ms(summ["earliness"]),
+            "harmonic_mean": _ms(summ["early_hm"]), "early_accuracy": _ms(summ["early_accuracy"]),
+            "pooled": summ["pooled"], "folds": rows}
+
+
+# ---------------------------------------------------------------------------------------
+# the four experiments
+# ---------------------------------------------------------------------------------------
+
+EXPERIMENTS: dict[str, dict[str, Any]] = {
+    "feature_sets": {
+        "title": "Experiment 1: feature sets (one LSTM on all channels)",
+        "paper": "section VI-B, Fig. 8-9",
+        "configs": ["lstm_raw", "lstm_te_10", "lstm_te_30", "lstm_te_50", "lstm_bte_10",
+                    "lstm_bte_30", "lstm_bte_50"],
+        # paper: with feature selection (TE_m and BTE_m) against without (raw)
+        "factor": {"lstm_raw": "raw", "*": "feature selection"},
+    },
+    "lstm_vs_dtw": {
+        "title": "Experiment 2: LSTM against MD-DTW",
+        "paper": "section VI-C, Fig. 10",
+        "configs": ["lstm_raw", "lstm_te_10", "lstm_te_30", "lstm_te_50", "dtw_raw",
+                    "dtw_te_10", "dtw_te_30", "dtw_te_50"],
+        "factor": {"lstm_*": "LSTM", "dtw_*": "DTW"},
+    },
+    "fusion": {
+        "title": "Experiment 3: fusion configurations (Dempster's rule)",
+        "paper": "section VI-D, Fig. 11",
+        "configs": ["fusion_te_10", "fusion_te_10_context", "fusion_te_10_prev",
+                    "fusion_te_10_prev_context"],
+        "factor": None,
+    },
+    "dropout": {
+        "title": "Experiment 4: sensor dropout (beyond the paper)",
+        "paper": "not in the paper",
+        "configs": ["fusion_te_10_prev_context"],
+        "factor": None,
+    },
+}
+"""The four experiments: their configurations and the ANOVA factor of each."""
+
+
+def experiment_configs(names: Sequence[str] = tuple(EXPERIMENTS), preset: str = "reproduce",
+                       ) -> list[ModelConfig]:
+    """The distinct configurations the named experiments need, with a budget preset."""
+    seen: dict[str, ModelConfig] = {}
+    for e in names:
+        if e not in EXPERIMENTS:
+            raise ExperimentError(f"The experiment name must be one of {list(EXPERIMENTS)}; "
+                                  f"got {e!r} instead.")
+        for c in EXPERIMENTS[e]["configs"]:
+            seen.setdefault(c, budget(get_config(c), preset))
+    return list(seen.values())
+
+
+def factor_level(spec: dict[str, str], name: str) -> str:
+    """The ANOVA factor level of a configuration (``*`` patterns as in :data:`EXPERIMENTS`)."""
+    if name in spec:
+        return spec[name]
+    for pat, level in spec.items():
+        if pat.endswith("*") and name.startswith(pat[:-1]) and pat != "*":
+            return level
+    return spec.get("*", name)
+
+
+def significance(summary: dict[str, Any], names: Sequence[str],
+                 factor: dict[str, str] | None = None, scenario: str = "none") -> dict[str, Any]:
+    """Block-design ANOVA of F1 (folds and τ as blocks) and Tukey's HSD (section VI).
+
+    The response is the F1 score of every (configuration, fold, τ); the
+    treatment is the configuration, or the factor level it maps to (e.g.
+    ``LSTM`` vs ``DTW``, with the feature set then another block, as the
+    paper does); folds and τ are blocks. Uses :mod:`predictors.stats`.
+    """
+    from predictors import stats
+
+    response, treatment, fold_b, tau_b, extra_b = [], [], [], [], []
+    for name in names:
+        entry = summary["configs"][name]["scenarios"][scenario]
+        level = factor_level(factor, name) if factor else name
+        for row in entry["folds"]:
+            for k, f1 in enumerate(row["f1"]):
+                response.append(f1)
+                treatment.append(level)
+                fold_b.append(str(row["subject"]))
+                tau_b.append(str(summary["taus"][k]))
+                extra_b.append(name.split("_", 1)[1] if factor else "")
+    blocks = {"fold": fold_b, "tau": tau_b}
+    if factor and len(set(extra_b)) > 1 and len(set(treatment)) > 1 and \
+            len(set(zip(treatment, extra_b))) > len(set(extra_b)):
+        blocks["feature_set"] = extra_b
+    response_arr = np.asarray(response, dtype=float)
+    ok = np.isfinite(response_arr)
+    if ok.sum() < response_arr.size:
+        response_arr = np.where(ok, response_arr, 0.0)
+    res = stats.block_anova(response_arr, np.asarray(treatment),
+                            {k: np.asarray(v) for k, v in blocks.items()})
+    tuk = stats.tukey_hsd(res) if hasattr(stats, "tukey_hsd") else None
+    return {"anova": _to_plain(res), "tukey": _to_plain(tuk), "levels": sorted(set(treatment)),
+            "blocks": list(blocks)}
+
+
+def _to_plain(obj: Any) -> Any:
+    if obj is None or isinstance(obj, str | int | float | bool):
+        return obj
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, dict):
+        return {str(k): _to_plain(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_to_plain(v) for v in obj]
+    if hasattr(obj, "to_dict"):
+        return _to_plain(obj.to_dict())
+    if hasattr(obj, "__dataclass_fields__"):
+        import dataclasses
+
+        return _to_plain(dataclasses.asdict(obj))
+    return str(obj)
+
+
+def run_experiments(segments: Any, names: Sequence[str] = tuple(EXPERIMENTS), *,
+                    preset: str = "reproduce", taus: Sequence[float] = TAUS, n_jobs: int = 2,
+                    backend: str = "joblib", scheduler: str | None = None,
+                    save_models: str | Path | None = None,
+                    progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+    """Experiments 1-4 on ``segments``: one cross-validation, shared configurations.
+
+    A configuration used by two experiments (``lstm_te_10`` in 1 and 2) is
+    fitted once. Returns the summary of :func:`evaluate_configs` with an
+    ``experiments`` entry: per experiment its configurations and its
+    significance test.
+    """
+    cfgs = experiment_configs(names, preset)
+    scen: dict[str, Sequence[str]] = {}
+    if "dropout" in names:
+        sensors = list(segments.sensor_names)
+        for c in EXPERIMENTS["dropout"]["configs"]:
+            scen[c] = dropout_scenarios(sensors)
+    summary = evaluate_configs(segments, cfgs, taus, n_jobs=n_jobs, backend=backend,
+                               scheduler=scheduler, scenarios=scen, save_models=save_models,
+                               progress=progress)
+    exps: dict[str, Any] = {}
+    for e in names:
+        spec = EXPERIMENTS[e]
+        entry: dict[str, Any] = {"title": spec["title"], "paper": spec["paper"],
+                                 "configs": list(spec["configs"])}
+        if e == "dropout":
+            entry["scenarios"] = list(scen[spec["configs"][0]])
+        else:
+            try:
+                entry["significance"] = significance(summary, spec["configs"], spec["factor"])
+            except Exception as exc:  # noqa: BLE001 - a failed test is reported, not fatal
+                entry["significance"] = {"error": f"{type(exc).__name__}: {exc}"}
+        exps[e] = entry
+    summary["experiments"] = exps
+    return summary
+
+
+def main_configs(preset: str = "run") -> list[ModelConfig]:
+    """``fusion``, ``lstm`` and ``dtw`` with a budget preset."""
+    return [budget(get_config(n), preset) for n in MAIN_CONFIGS]
+
+
+def with_seed(configs: Sequence[ModelConfig], seed: int) -> list[ModelConfig]:
+    """The configurations with ``seed`` replaced."""
+    return [replace(c, seed=int(seed)) for c in configs]
+
+

@@ -1,0 +1,399 @@
+"""Replay a whole recording through saved fusion models, frame by frame, with dropout.
+
+``earlyturn replay RECORDING --models DIR [--dropout SPEC]...`` reads a
+recording (XDF + events), aligns it to 20 Hz frames, featurises each sensor
+with the saved pipelines, runs the saved per-sensor LSTMs and the fusion over
+the *whole* recording (not segmented) and writes the per-frame fused belief,
+plausibility and conflict K as CSV and PNG, with the true request periods and
+the dropout spans marked.
+
+Dropout SPEC syntax
+-------------------
+One spec per ``--dropout`` option (or several joined by ``;``)::
+
+    SENSOR:permanent@T            lost from T seconds on
+    SENSOR:bursts:rate=R,mean=M   random bursts: a fraction R of the frames,
+                                  mean burst length M frames (seeded by --seed)
+    SENSOR:intervals=A-B,C-D      dropped on [A, B) and [C, D) seconds
+
+``SENSOR`` is a sensor of the models (``myo``, ``epoc``, ``kinect``) or
+``all``. Frames where the recording itself has no data for a sensor are
+dropped as well (that is the recording's own dropout), and marked.
+
+>>> from earlyturn.replay import parse_dropout
+>>> sched = parse_dropout(["myo:permanent@1", "kinect:intervals=0-0.1"], frame_rate=20.0)
+>>> sched.mask(25, ["myo", "epoc", "kinect"]).sum(axis=0).tolist()
+[5, 0, 2]
+
+Streams and segments
+--------------------
+The models were trained on segments that start at an action's onset; on a
+whole recording the LSTMs run from the first frame on, the task-progress
+context sees the frame index within a window of the expected segment length
+(the median training length, which the manifest records) and the temporal
+recursion restarts at every window, so that the fused belief cannot lock in
+for the rest of the recording. This is a stream, so PoF/PoC do not apply;
+the replay shows what the fused belief does between and across requests.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import re
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["ReplayError", "parse_dropout", "ReplayResult", "replay", "find_recording", "spans"]
+
+
+class ReplayError(ValueError):
+    """A replay cannot run: bad dropout SPEC, models that do not fit the recording."""
+
+
+_NUM = r"[0-9]*\.?[0-9]+(?:[eE][-+]?[0-9]+)?"
+_PERM = re.compile(rf"^permanent@({_NUM})$")
+_BURST = re.compile(r"^bursts:(.+)$")
+_IVS = re.compile(r"^intervals=(.+)$")
+
+
+def parse_dropout(specs: Sequence[str] | str, frame_rate: float = 20.0,
+                  sensors: Sequence[str] | None = None, seed: int | None = 0) -> Any:
+    """Parse dropout SPECs into an :class:`evidence.DropoutSchedule` (times in seconds).
+
+    Parameters
+    ----------
+    specs : str or sequence of str
+        See the module docstring; ``;`` separates several in one string.
+    frame_rate : float
+        Frames per second, to turn seconds into frame indices.
+    sensors : sequence of str, optional
+        Known sensor names; a spec naming another is an error.
+    seed : int, optional
+        Seed of random bursts.
+
+    Raises
+    ------
+    ReplayError
+        Naming the spec and what was expected.
+    """
+    from evidence.dropout import DropoutSchedule
+
+    if isinstance(specs, str):
+        specs = [specs]
+    items = [p.strip() for s in specs for p in s.split(";") if p.strip()]
+    sched = DropoutSchedule()
+    for k, spec in enumerate(items):
+        sensor, sep, rest = spec.partition(":")
+        if not sep or not sensor:
+            raise ReplayError(_spec_error(spec, "SENSOR:KIND..."))
+        if sensors is not None and sensor != "all" and sensor not in sensors:
+            raise ReplayError(f"The dropout SPEC {spec!r} names sensor {sensor!r}; the models' "
+                              f"sensors are {list(sensors)} (or 'all').")
+        src: str | None = None if sensor == "all" else sensor
+        if m := _PERM.match(rest):
+            part = DropoutSchedule.permanent(src, int(round(float(m.group(1)) * frame_rate)))
+        elif m := _BURST.match(rest):
+            kv = _keyvals(m.group(1), spec)
+            if set(kv) - {"rate", "mean"} or "rate" not in kv:
+                raise ReplayError(_spec_error(spec, "SENSOR:bursts:rate=R,mean=M"))
+            try:
+                part = DropoutSchedule.bursts(src, rate=kv["rate"], mean_length=kv.get("mean", 20.0),
+                                              seed=None if seed is None else int(seed) + k)
+            except ValueError as exc:
+                raise ReplayError(f"The dropout SPEC {spec!r}: {exc}") from None
+        elif m := _IVS.match(rest):
+            ivs = []
+            for iv in m.group(1).split(","):
+                a, dash, b = iv.partition("-")
+                try:
+                    lo, hi = float(a), float(b)
+                except ValueError:
+                    raise ReplayError(_spec_error(spec, "SENSOR:intervals=A-B,C-D (seconds)")
+                                      ) from None
+                if not dash or hi < lo or lo < 0:
+                    raise ReplayError(_spec_error(spec, "SENSOR:intervals=A-B,C-D with "
+                                                        "0 <= A <= B (seconds)"))
+                ivs.append((int(round(lo * frame_rate)), int(round(hi * frame_rate))))
+            part = DropoutSchedule.intervals(src, ivs)
+        else:
+            raise ReplayError(_spec_error(spec, "SENSOR:permanent@T, SENSOR:bursts:rate=R,mean=M "
+                                                "or SENSOR:intervals=A-B,C-D"))
+        sched = sched | part
+    return sched
+
+
+def _spec_error(spec: str, expected: str) -> str:
+    return f"The dropout SPEC of earlyturn replay must be {expected}; got {spec!r} instead."
+
+
+def _keyvals(text: str, spec: str) -> dict[str, float]:
+    out = {}
+    for item in text.split(","):
+        k, eq, v = item.partition("=")
+        try:
+            out[k.strip()] = float(v)
+        except ValueError:
+            raise ReplayError(_spec_error(spec, "SENSOR:bursts:rate=R,mean=M")) from None
+        if not eq:
+            raise ReplayError(_spec_error(spec, "SENSOR:bursts:rate=R,mean=M"))
+    return out
+
+
+def spans(flags: np.ndarray, times: np.ndarray, dt: float) -> list[tuple[float, float]]:
+    """Runs of True in ``flags`` as ``(start, end)`` times (end = last frame + dt).
+
+    >>> spans(np.array([0, 1, 1, 0, 1], bool), np.arange(5) * 0.05, 0.05)
+    [(0.05, 0.15), (0.2, 0.25)]
+    """
+    f = np.asarray(flags, dtype=bool)
+    if not f.any():
+        return []
+    d = np.diff(np.concatenate([[0], f.astype(np.int8), [0]]))
+    starts, ends = np.flatnonzero(d == 1), np.flatnonzero(d == -1)
+    return [(round(float(times[s]), 9), round(float(times[e - 1] + dt), 9))
+            for s, e in zip(starts, ends, strict=True)]
+
+
+@dataclass
+class ReplayResult:
+    """Per-frame fused belief over one recording.
+
+    Attributes
+    ----------
+    times : ndarray, shape (T,)
+        Frame times in seconds from the recording's start.
+    belief, plausibility : dict of str -> ndarray (T,)
+        bel and pl of every hypothesis of the frame.
+    conflict : ndarray, shape (T,)
+        Conflict K of the combination at every frame.
+    decision : ndarray of int, shape (T,)
+        Pignistic arg-max per frame (label index).
+    truth : ndarray of int, shape (T,)
+        True state per frame (1 requesting, 0 operating; -1 unknown).
+    dropped : dict of str -> ndarray of bool (T,)
+        Per sensor, frames dropped (schedule or recording).
+    sensors : list of str
+    recording : str
+    simulated : bool
+    """
+
+    times: np.ndarray
+    belief: dict[str, np.ndarray]
+    plausibility: dict[str, np.ndarray]
+    conflict: np.ndarray
+    decision: np.ndarray
+    truth: np.ndarray
+    dropped: dict[str, np.ndarray]
+    sensors: list[str]
+    recording: str
+    simulated: bool = False
+    hypotheses: list[str] = field(default_factory=lambda: ["operating", "requesting"])
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.times.size)
+
+    def to_csv(self, path: str | Path) -> Path:
+        """Write one row per frame: time, truth, decision, conflict, bel/pl per hypothesis,
+        dropped flag per sensor. Written to a temporary name, then renamed."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        cols = ["time", "truth", "decision", "conflict"]
+        cols += [f"bel_{h}" for h in self.hypotheses] + [f"pl_{h}" for h in self.hypotheses]
+        cols += [f"dropped_{s}" for s in self.sensors]
+        with tmp.open("w", newline="", encoding="utf-8") as fh:
+            w = csv.writer(fh)
+            w.writerow(cols)
+            for t in range(self.n_frames):
+                row = [f"{self.times[t]:.3f}", int(self.truth[t]), int(self.decision[t]),
+                       f"{self.conflict[t]:.6f}"]
+                row += [f"{self.belief[h][t]:.6f}" for h in self.hypotheses]
+                row += [f"{self.plausibility[h][t]:.6f}" for h in self.hypotheses]
+                row += [int(self.dropped[s][t]) for s in self.sensors]
+                w.writerow(row)
+        os.replace(tmp, path)
+        return path
+
+    def requests(self) -> list[tuple[float, float]]:
+        """True request periods (seconds)."""
+        return spans(self.truth == 1, self.times, self._dt())
+
+    def _dt(self) -> float:
+        return float(np.median(np.diff(self.times))) if self.n_frames > 1 else 0.05
+
+    def plot(self, path: str | Path, title: str | None = None,
+             hypothesis: str = "requesting") -> Path:
+        """Draw belief, plausibility and conflict with request and dropout spans (PNG)."""
+        from earlyturn.report import plot_belief
+
+        dt = self._dt()
+        return plot_belief(self.times, self.belief[hypothesis], self.plausibility[hypothesis],
+                           self.conflict, path, requests=self.requests(),
+                           dropouts={s: spans(self.dropped[s], self.times, dt)
+                                     for s in self.sensors},
+                           title=title or f"Per-frame fused belief, {self.recording}",
+                           simulated=self.simulated, hypothesis=hypothesis)
+
+
+def _aligned(recording: str | Path) -> Any:
+    from earlyturn.data import align, read_recording
+
+    return align(read_recording(recording))
+
+
+def _get(obj: Any, *names: str) -> Any:
+    for n in names:
+        if hasattr(obj, n):
+            return getattr(obj, n)
+    raise ReplayError(f"The aligned recording has none of the attributes {names}.")
+
+
+def replay(recording: str | Path, models: str | Path, dropout: Sequence[str] | str = (),
+           seed: int = 0, simulated: bool | None = None, window: int | None = None
+           ) -> ReplayResult:
+    """Run saved fusion models over a whole recording.
+
+    Parameters
+    ----------
+    recording : path
+        The recording file (what :func:`earlyturn.data.read_recording` reads).
+    models : path
+        A directory written by :meth:`earlyturn.experiments.FusionModel.save`.
+    dropout : str or sequence of str
+        Dropout SPECs (module docstring).
+    seed : int
+        Seed of random bursts.
+    simulated : bool, optional
+        Label of the plot; default: whether the recording's dataset says so.
+    window : int, optional
+        Frames after which the context and the recursion restart (default:
+        the expected segment length of the manifest, else 40).
+
+    Returns
+    -------
+    ReplayResult
+    """
+    from earlyturn.experiments import decisions, load_fusion_model
+
+    model = load_fusion_model(models)
+    al = _aligned(recording)
+    frames = np.asarray(_get(al, "frames", "X", "values"), dtype=np.float64)
+    times = np.asarray(_get(al, "times", "t"), dtype=np.float64)
+    times = times - times[0] if times.size else times
+    channels = [str(c) for c in _get(al, "channels")]
+    frame_rate = float(getattr(al, "frame_rate", 20.0))
+    T = frames.shape[0]
+    sched = parse_dropout(dropout, frame_rate=frame_rate, sensors=model.sensors_, seed=seed)
+    mask = sched.mask(T, model.sensors_) if dropout else np.zeros((T, len(model.sensors_)), bool)
+    present = _present(al, model.sensors_, T)
+    dropped = {s: mask[:, i] | ~present[:, i] for i, s in enumerate(model.sensors_)}
+    feats: dict[str, np.ndarray] = {}
+    for s in model.sensors_:
+        pipe = model.pipelines_[s]
+        chans = list(getattr(pipe, "channels", None) or [c for c in channels
+                                                          if c.startswith(s + ".")])
+        missing = [c for c in chans if c not in channels]
+        if missing:
+            raise ReplayError(f"The recording {recording} lacks channels {missing} that the "
+                              f"{s!r} model reads.")
+        idx = [channels.index(c) for c in chans]
+        x = frames[:, idx].copy()
+        x[dropped[s]] = np.nan
+        x = _bridge(x)
+        feats[s] = np.asarray(pipe.transform(x[None], np.array([T])))[0]
+    win = int(window or model.info_.get("manifest", {}).get("expected_length") or 40)
+    n_win = -(-T // win)
+    pad = n_win * win - T
+    fmask = np.stack([dropped[s] for s in model.sensors_], axis=-1)
+
+    def windows(a: np.ndarray, fill: Any) -> np.ndarray:
+        a = np.concatenate([a, np.full((pad,) + a.shape[1:], fill, dtype=a.dtype)], axis=0)
+        return a.reshape((n_win, win) + a.shape[1:])
+
+    wf = {s: windows(np.where(np.isfinite(f), f, np.nan), np.nan) for s, f in feats.items()}
+    wm = windows(fmask, True)
+    fusion = model.fusion()
+    n_src = len(model.sensors_) + int(model.config.context.enabled) + int(model.config.prev.enabled)
+    full = np.zeros((n_win, win, n_src), dtype=bool)
+    full[..., :len(model.sensors_)] = wm
+    lengths = np.full(n_win, win)
+    trace = fusion.run(wf, dropout=full, lengths=lengths)
+    fused = trace.fused
+    hyps = [str(h) for h in model.frame_]
+    bel = {h: np.asarray(trace.belief(h)).reshape(-1)[:T] for h in hyps}
+    pl = {h: np.asarray(trace.plausibility(h)).reshape(-1)[:T] for h in hyps}
+    conflict = np.asarray(trace.conflict).reshape(-1)[:T]
+    dec = decisions(fused).reshape(-1)[:T]
+    truth = _truth(al, T)
+    if simulated is None:
+        simulated = _is_simulated(Path(recording))
+    return ReplayResult(times=times, belief=bel, plausibility=pl, conflict=conflict,
+                        decision=dec, truth=truth, dropped=dropped, sensors=list(model.sensors_),
+                        recording=Path(recording).name, simulated=bool(simulated),
+                        hypotheses=hyps)
+
+
+def _bridge(x: np.ndarray) -> np.ndarray:
+    """Partly missing frames (some channels NaN) become fully missing: the LSTM skips them."""
+    bad = ~np.isfinite(x).all(axis=1)
+    x = x.copy()
+    x[bad] = np.nan
+    return x
+
+
+def _present(al: Any, sensors: Sequence[str], T: int) -> np.ndarray:
+    for name in ("present", "mask", "dropout"):
+        m = getattr(al, name, None)
+        if m is None:
+            continue
+        m = np.asarray(m, dtype=bool)
+        al_sensors = list(getattr(al, "sensor_names", None) or getattr(al, "sensor_order", None)
+                          or [])
+        if m.ndim == 2 and m.shape[0] == T and al_sensors:
+            cols = [al_sensors.index(s) if s in al_sensors else None for s in sensors]
+            out = np.ones((T, len(sensors)), dtype=bool)
+            for i, c in enumerate(cols):
+                if c is not None:
+                    out[:, i] = m[:, c] if name == "present" else ~m[:, c]
+            return out
+    return np.ones((T, len(sensors)), dtype=bool)
+
+
+def _truth(al: Any, T: int) -> np.ndarray:
+    for name in ("labels", "state", "y"):
+        v = getattr(al, name, None)
+        if v is not None:
+            v = np.asarray(v)
+            if v.shape == (T,):
+                if v.dtype.kind in "iub":
+                    return v.astype(np.int64)
+                return np.where(v == "requesting", 1, np.where(v == "operating", 0, -1))
+    return np.full(T, -1, dtype=np.int64)
+
+
+def _is_simulated(recording: Path) -> bool:
+    import json
+
+    for parent in list(recording.parents)[:4]:
+        desc = parent / "dataset_description.json"
+        if desc.is_file():
+            try:
+                return bool(json.loads(desc.read_text(encoding="utf-8")).get("simulated"))
+            except (OSError, ValueError):
+                return False
+    return False
+
+
+def find_recording(dataset: str | Path, subject: Any) -> Path | None:
+    """The first recording (``*.xdf``) of ``subject`` in a dataset directory, if any."""
+    root = Path(dataset)
+    s = str(subject)
+    cands = sorted(root.glob(f"sub-{s}/**/*.xdf")) or sorted(root.glob(f"sub-*{s}/**/*.xdf")) \
+        or sorted(p for p in root.glob("**/*.xdf") if s in p.as_posix())
+    return cands[0] if cands else None

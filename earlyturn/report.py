@@ -1,0 +1,567 @@
+"""The report of an evaluation: ``results.json``, ``report.md`` and PNG figures.
+
+:func:`build_results` turns the summary of
+:func:`earlyturn.experiments.evaluate_configs` (or
+:func:`~earlyturn.experiments.run_experiments`) into the plain JSON document
+laid out in ``docs/results.md``; :func:`write_report` writes it with the
+Markdown report and the figures into a directory. Nothing here trains or
+evaluates; it only reads the summary, so a report can be rebuilt from a saved
+``results.json`` (:func:`render`).
+
+Every table and figure says **simulated data** when ``dataset.simulated`` is
+true. Figures are drawn with matplotlib's Agg backend (no display needed).
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import math
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "RESULTS_FORMAT",
+    "HUMAN_BASELINE_NOTE",
+    "build_results",
+    "write_results",
+    "write_predictions",
+    "read_results",
+    "render_markdown",
+    "draw_figures",
+    "write_report",
+    "render",
+    "plot_belief",
+]
+
+RESULTS_FORMAT = "earlyturn.results/1"
+
+HUMAN_BASELINE_NOTE = (
+    "The paper's human baseline (section VI-E: the participants watched other participants' "
+    "videos, paused at random times, and said whether an instrument was wanted) cannot be "
+    "re-run without people, and the paper's per-τ human F1 values are not tabulated, so no "
+    "human baseline appears here.")
+
+SIMULATED = "simulated data"
+
+
+# ---------------------------------------------------------------------------------------
+# results.json
+# ---------------------------------------------------------------------------------------
+
+def _plain(obj: Any) -> Any:
+    if obj is None or isinstance(obj, str | bool | int):
+        return obj
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, np.generic):
+        return _plain(obj.item())
+    if isinstance(obj, np.ndarray):
+        return [_plain(v) for v in obj.tolist()]
+    if isinstance(obj, dict):
+        return {str(k): _plain(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_plain(v) for v in obj]
+    if hasattr(obj, "to_dict"):
+        return _plain(obj.to_dict())
+    return str(obj)
+
+
+def dataset_info(segments: Any, *, name: str, path: str | None, simulated: bool,
+                 extra: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The ``dataset`` entry of results.json, from a :class:`~predictors.segments.Segments`."""
+    y = np.asarray(segments.y)
+    lengths = np.asarray(segments.lengths)
+    info = {
+        "name": name,
+        "path": path,
+        "simulated": bool(simulated),
+        "n_segments": int(y.size),
+        "per_class": {str(int(k)): int((y == k).sum()) for k in np.unique(y)},
+        "subjects": [_plain(s) for s in np.unique(np.asarray(segments.subject))],
+        "sensors": list(segments.sensor_names),
+        "n_channels": int(len(segments.channels)),
+        "frame_rate": float(segments.frame_rate),
+        "length_frames": {"min": int(lengths.min()), "median": float(np.median(lengths)),
+                          "max": int(lengths.max())},
+    }
+    info.update(extra or {})
+    return info
+
+
+def build_results(summary: dict[str, Any], dataset: dict[str, Any],
+                  run: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The results.json document (see ``docs/results.md``).
+
+    Parameters
+    ----------
+    summary : dict
+        From :func:`earlyturn.experiments.evaluate_configs` or
+        :func:`~earlyturn.experiments.run_experiments`.
+    dataset : dict
+        From :func:`dataset_info`; must hold ``simulated``.
+    run : dict, optional
+        How it was produced (command, wall time, preset, backend, ...).
+    """
+    if "simulated" not in dataset:
+        raise ValueError("The dataset parameter of earlyturn.report.build_results must hold a "
+                         "'simulated' flag; got keys " f"{sorted(dataset)} instead.")
+    configs: dict[str, Any] = {}
+    dropout: dict[str, Any] = {}
+    for name, entry in summary["configs"].items():
+        cfg = entry["config"]
+        main = entry["scenarios"]["none"]
+        configs[name] = {"label": cfg.label, "kind": cfg.kind, "feature_set": cfg.feature_set,
+                         **{k: v for k, v in main.items() if k != "folds"},
+                         "folds": main["folds"], "settings": cfg.to_dict()}
+        others = {sc: {k: v for k, v in e.items() if k != "folds"}
+                  for sc, e in entry["scenarios"].items()}
+        if len(others) > 1:
+            for sc, e in entry["scenarios"].items():
+                others[sc]["folds"] = [{"subject": r["subject"], "f1": r["f1"], "pof": r["pof"],
+                                        "poc": r["poc"]} for r in e["folds"]]
+            dropout[name] = others
+    doc: dict[str, Any] = {
+        "format": RESULTS_FORMAT,
+        "taus": [float(t) for t in summary["taus"]],
+        "dataset": dataset,
+        "folds": summary["folds"],
+        "configs": configs,
+    }
+    if dropout:
+        doc["dropout"] = dropout
+    if "chance" in summary:
+        doc["chance"] = summary["chance"]
+    if "experiments" in summary:
+        doc["experiments"] = summary["experiments"]
+    doc["human_baseline"] = {"available": False, "note": HUMAN_BASELINE_NOTE}
+    doc["run"] = {"created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+                  "wall_seconds": summary.get("wall_seconds"), **(run or {})}
+    return _plain(doc)
+
+
+def _atomic_write(path: Path, data: bytes | str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    if isinstance(data, str):
+        tmp.write_text(data, encoding="utf-8")
+    else:
+        tmp.write_bytes(data)
+    os.replace(tmp, path)
+
+
+def write_results(doc: dict[str, Any], directory: str | Path) -> Path:
+    """Write ``results.json`` atomically; returns its path."""
+    path = Path(directory) / "results.json"
+    _atomic_write(path, json.dumps(doc, indent=2, allow_nan=False) + "\n")
+    return path
+
+
+def write_predictions(summary: dict[str, Any], directory: str | Path, n_segments: int) -> Path:
+    """Write every prediction to ``predictions.npz`` (no pickle).
+
+    Keys ``<config>/<scenario>``: int array ``(N, n_taus)`` in the segments
+    file's order, the label predicted at every τ by the model of the fold
+    that held that segment out; ``fold``: ``(N,)`` the fold of each segment;
+    ``taus``. The metrics of results.json can be recomputed from it.
+    """
+    arrays: dict[str, np.ndarray] = {"taus": np.asarray(summary["taus"], dtype=float)}
+    fold_of = np.full(n_segments, -1, dtype=np.int64)
+    n_taus = len(summary["taus"])
+    for name, entry in summary["configs"].items():
+        for fold, preds in entry["predictions"].items():
+            te = entry["tests"][fold]
+            fold_of[te] = fold
+            for sc, p in preds.items():
+                key = f"{name}/{sc}"
+                if key not in arrays:
+                    arrays[key] = np.full((n_segments, n_taus), -1, dtype=np.int64)
+                arrays[key][te] = p
+    arrays["fold"] = fold_of
+    path = Path(directory) / "predictions.npz"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".predictions.{os.getpid()}.tmp.npz")
+    np.savez_compressed(tmp, **arrays)
+    os.replace(tmp, path)
+    return path
+
+
+def read_results(path: str | Path) -> dict[str, Any]:
+    """Read a results.json (a directory holding one, or the file)."""
+    p = Path(path)
+    if p.is_dir():
+        p = p / "results.json"
+    try:
+        doc = json.loads(p.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ValueError(f"No results file at {p}.") from None
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"The results file {p} is not valid JSON: {exc}") from None
+    if doc.get("format") != RESULTS_FORMAT:
+        raise ValueError(f"The results file {p} must have format {RESULTS_FORMAT!r}; got "
+                         f"{doc.get('format')!r} instead.")
+    return doc
+
+
+# ---------------------------------------------------------------------------------------
+# report.md
+# ---------------------------------------------------------------------------------------
+
+def _pm(mean: Any, se: Any, pct: bool = False) -> str:
+    if mean is None:
+        return "–"
+    if pct:
+        return f"{100 * mean:.1f} ± {100 * (se or 0):.1f}"
+    return f"{mean:.3f} ± {(se or 0):.3f}"
+
+
+def _tag(doc: dict[str, Any]) -> str:
+    return f" ({SIMULATED})" if doc["dataset"].get("simulated") else ""
+
+
+def _f1_table(doc: dict[str, Any], names: Sequence[str], title: str) -> list[str]:
+    taus = doc["taus"]
+    lines = [f"**{title}{_tag(doc)}** — F1 at τ, mean ± standard error over "
+             f"{len(doc['folds'])} leave-one-subject-out folds", "",
+             "| configuration | " + " | ".join(f"τ={t:g}" for t in taus) + " |",
+             "|---|" + "---:|" * len(taus)]
+    for n in names:
+        c = doc["configs"][n]
+        cells = [_pm(m, s) for m, s in zip(c["f1"]["mean"], c["f1"]["se"], strict=True)]
+        lines.append(f"| `{n}` ({c['label']}) | " + " | ".join(cells) + " |")
+    return lines + [""]
+
+
+def _early_table(doc: dict[str, Any], names: Sequence[str], title: str) -> list[str]:
+    has_hm = all("harmonic_mean" in doc["configs"][n] for n in names)
+    head = "| configuration | PoF (% of segment) | PoC (% of segment) |"
+    sep = "|---|---:|---:|"
+    if has_hm:
+        head += " earliness | harmonic mean |"
+        sep += "---:|---:|"
+    lines = [f"**{title}{_tag(doc)}** — lower PoF/PoC is better (100 % when never correct)",
+             "", head, sep]
+    for n in names:
+        c = doc["configs"][n]
+        row = (f"| `{n}` | {_pm(c['pof']['mean'], c['pof']['se'], True)} | "
+               f"{_pm(c['poc']['mean'], c['poc']['se'], True)} |")
+        if has_hm:
+            e, h = c["earliness"], c["harmonic_mean"]
+            row += f" {_pm(e['mean'], e['se'])} | {_pm(h['mean'], h['se'])} |"
+        lines.append(row)
+    return lines + [""]
+
+
+def _sig_lines(sig: dict[str, Any] | None) -> list[str]:
+    if not sig:
+        return []
+    if "error" in sig:
+        return [f"Significance test not available: {sig['error']}", ""]
+    a = sig.get("anova") or {}
+    lines = [f"Block-design ANOVA (response F1; blocks: {', '.join(sig.get('blocks', []))}): "
+             + _anova_text(a), ""]
+    tk = sig.get("tukey")
+    rows = _tukey_rows(tk)
+    if rows:
+        lines += ["| pair | difference | 95 % CI | adjusted p |", "|---|---:|---|---:|"]
+        lines += rows
+        lines.append("")
+    return lines
+
+
+def _anova_text(a: dict[str, Any]) -> str:
+    for key in ("treatment", "factor"):
+        if isinstance(a.get(key), dict):
+            t = a[key]
+            return f"F = {t.get('F', t.get('f', float('nan'))):.3g}, p = {t.get('p', float('nan')):.3g}"
+    if "F" in a or "p" in a:
+        return f"F = {a.get('F', float('nan')):.3g}, p = {a.get('p', float('nan')):.3g}"
+    table = a.get("table")
+    if isinstance(table, list) and table:
+        first = table[0]
+        return f"F = {first.get('F', float('nan')):.3g}, p = {first.get('p', float('nan')):.3g}"
+    return json.dumps(a)[:300]
+
+
+def _tukey_rows(tk: Any) -> list[str]:
+    if not tk:
+        return []
+    pairs = tk.get("pairs") if isinstance(tk, dict) else tk
+    rows = []
+    for p in pairs or []:
+        a, b = p.get("a", p.get("group1", "?")), p.get("b", p.get("group2", "?"))
+        diff = p.get("diff", p.get("difference", float("nan")))
+        lo, hi = p.get("low", p.get("ci_low", float("nan"))), p.get("high", p.get("ci_high",
+                                                                                  float("nan")))
+        pv = p.get("p", p.get("p_adj", p.get("pvalue", float("nan"))))
+        rows.append(f"| {a} − {b} | {diff:.3f} | [{lo:.3f}, {hi:.3f}] | {pv:.3g} |")
+    return rows
+
+
+def _dropout_lines(doc: dict[str, Any]) -> list[str]:
+    lines: list[str] = []
+    for name, scen in doc.get("dropout", {}).items():
+        taus = doc["taus"]
+        lines += [f"**Sensor dropout, `{name}`{_tag(doc)}** — F1 at τ (mean ± SE over folds), "
+                  f"PoF and PoC; `lost:s` drops sensor s for the whole test segment, `random:p` "
+                  f"drops bursts of frames (mean 5 frames) from every sensor independently, a "
+                  f"fraction p of them; `only:s` is sensor s's own LSTM without fusion.", "",
+                  "| scenario | " + " | ".join(f"τ={t:g}" for t in taus) + " | PoF % | PoC % |",
+                  "|---|" + "---:|" * (len(taus) + 2)]
+        for sc, e in scen.items():
+            cells = [_pm(m, s) for m, s in zip(e["f1"]["mean"], e["f1"]["se"], strict=True)]
+            lines.append(f"| {sc} | " + " | ".join(cells) +
+                         f" | {_pm(e['pof']['mean'], e['pof']['se'], True)} | "
+                         f"{_pm(e['poc']['mean'], e['poc']['se'], True)} |")
+        lines.append("")
+    return lines
+
+
+def render_markdown(doc: dict[str, Any], figures: Sequence[str] = ()) -> str:
+    """The Markdown report of a results document."""
+    ds = doc["dataset"]
+    lines = ["# earlyturn report" + _tag(doc), ""]
+    if ds.get("simulated"):
+        lines += ["> **Simulated data.** Every number below comes from the simulated operating "
+                  "room of `earlyturn.data` (a model written from the paper's description), not "
+                  "from the paper's recordings, which are not public. The numbers say how the "
+                  "methods behave on that simulation; they are not a replication of the paper's "
+                  "figures.", ""]
+    lines += ["## Data", "",
+              f"- dataset: {ds.get('name')} ({'simulated' if ds.get('simulated') else 'recorded'})"
+              f"{', ' + str(ds['path']) if ds.get('path') else ''}",
+              f"- segments: {ds.get('n_segments')} (per class: {ds.get('per_class')}), "
+              f"subjects: {len(ds.get('subjects', []))}, sensors: {', '.join(ds.get('sensors', []))}, "
+              f"{ds.get('n_channels')} channels at {ds.get('frame_rate')} frames/s",
+              f"- evaluation: leave-one-subject-out, {len(doc['folds'])} folds; prediction at τ "
+              f"from the first ceil(τL) frames", ""]
+    exps = doc.get("experiments")
+    if exps:
+        for key, e in exps.items():
+            names = [n for n in e["configs"] if n in doc["configs"]]
+            lines += [f"## {e['title']}", "", f"Paper: {e['paper']}.", ""]
+            if key == "dropout":
+                lines += _dropout_lines(doc)
+                continue
+            lines += _f1_table(doc, names, e["title"])
+            lines += _early_table(doc, names, e["title"])
+            lines += _sig_lines(e.get("significance"))
+    else:
+        names = list(doc["configs"])
+        lines += ["## Results", ""]
+        lines += _f1_table(doc, names, "Configurations")
+        lines += _early_table(doc, names, "Configurations")
+        if doc.get("significance"):
+            lines += _sig_lines(doc["significance"])
+        lines += _dropout_lines(doc)
+    if doc.get("chance"):
+        lines += ["## Chance baseline", "", "```", json.dumps(doc["chance"], indent=1)[:2000],
+                  "```", ""]
+    lines += ["## Human baseline", "", HUMAN_BASELINE_NOTE, ""]
+    if figures:
+        lines += ["## Figures" + _tag(doc), ""]
+        lines += [f"![{Path(f).stem}]({Path(f).name})" for f in figures]
+        lines.append("")
+    run = doc.get("run", {})
+    lines += ["## How this was made", ""]
+    if run.get("command"):
+        lines.append(f"- command: `{run['command']}`")
+    if run.get("wall_seconds") is not None:
+        lines.append(f"- evaluation wall time: {run['wall_seconds']:.0f} s"
+                     + (f" (total {run['total_seconds']:.0f} s)" if run.get("total_seconds")
+                        else ""))
+    for key in ("preset", "backend", "n_jobs", "version", "created"):
+        if run.get(key) is not None:
+            lines.append(f"- {key}: {run[key]}")
+    lines.append("- configurations: see `results.json` (`configs.<name>.settings`)")
+    return "\n".join(lines) + "\n"
+
+
+# ---------------------------------------------------------------------------------------
+# figures
+# ---------------------------------------------------------------------------------------
+
+def _plt() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig: Any, path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
+    fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png")
+    _plt().close(fig)
+    os.replace(tmp, path)
+    return path
+
+
+def plot_f1(doc: dict[str, Any], names: Sequence[str], path: Path, title: str,
+            dashed: Sequence[str] = ()) -> Path:
+    """F1 against τ with standard-error bars, one line per configuration."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    taus = np.asarray(doc["taus"]) * 100
+    for n in names:
+        c = doc["configs"][n]
+        mean = np.asarray(c["f1"]["mean"], dtype=float)
+        se = np.asarray(c["f1"]["se"], dtype=float)
+        ax.errorbar(taus, mean, yerr=se, capsize=3, marker="o", ms=3,
+                    ls="--" if n in dashed else "-", label=f"{n} ({c['label']})")
+    ax.set_xlabel("τ: observed fraction of the segment (%)")
+    ax.set_ylabel("F1 (mean ± SE over folds)")
+    ax.set_title(title + _tag(doc))
+    ax.set_xticks(taus)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="lower right")
+    return _save(fig, path)
+
+
+def plot_pof_poc(doc: dict[str, Any], names: Sequence[str], path: Path, title: str) -> Path:
+    """PoF and PoC bars (percent of the segment) with standard-error ticks."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(max(4.5, 0.9 * len(names) + 2), 4.0))
+    x = np.arange(len(names))
+    w = 0.38
+    for k, (key, lab) in enumerate((("pof", "PoF"), ("poc", "PoC"))):
+        mean = [100 * doc["configs"][n][key]["mean"] for n in names]
+        se = [100 * doc["configs"][n][key]["se"] for n in names]
+        ax.bar(x + (k - 0.5) * w, mean, w, yerr=se, capsize=3, label=lab)
+    ax.set_xticks(x)
+    ax.set_xticklabels(names, rotation=30, ha="right", fontsize=8)
+    ax.set_ylabel("% of the segment (lower is better)")
+    ax.set_title(title + _tag(doc))
+    ax.legend()
+    ax.grid(axis="y", alpha=0.3)
+    return _save(fig, path)
+
+
+def plot_dropout(doc: dict[str, Any], name: str, path: Path) -> Path:
+    """Mean F1 over τ per dropout scenario (bars) and F1 against τ (lines)."""
+    plt = _plt()
+    scen = doc["dropout"][name]
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4.2))
+    names = list(scen)
+    means = [float(np.mean(scen[s]["f1"]["mean"])) for s in names]
+    colors = ["tab:green" if s == "none" else "tab:grey" if s.startswith("only:")
+              else "tab:red" if s.startswith("lost:") else "tab:orange" for s in names]
+    a1.bar(range(len(names)), means, color=colors)
+    a1.set_xticks(range(len(names)))
+    a1.set_xticklabels(names, rotation=40, ha="right", fontsize=8)
+    a1.set_ylabel("F1 averaged over τ")
+    a1.set_title(f"Sensor dropout, {name}" + _tag(doc), fontsize=9)
+    a1.grid(axis="y", alpha=0.3)
+    taus = np.asarray(doc["taus"]) * 100
+    for s in names:
+        e = scen[s]
+        a2.errorbar(taus, e["f1"]["mean"], yerr=e["f1"]["se"], capsize=2, marker=".",
+                    ls=":" if s.startswith("only:") else "-", label=s)
+    a2.set_xlabel("τ (%)")
+    a2.set_ylabel("F1 (mean ± SE)")
+    a2.set_title("F1 against τ per scenario" + _tag(doc), fontsize=9)
+    a2.legend(fontsize=6, ncol=2)
+    a2.grid(alpha=0.3)
+    return _save(fig, path)
+
+
+def plot_belief(times: np.ndarray, belief: np.ndarray, plausibility: np.ndarray,
+                conflict: np.ndarray, path: str | Path, *, requests: Sequence[tuple[float, float]] = (),
+                dropouts: dict[str, Sequence[tuple[float, float]]] | None = None,
+                title: str = "Per-frame fused belief", simulated: bool = False,
+                hypothesis: str = "requesting") -> Path:
+    """Per-frame belief, plausibility and conflict, with request and dropout spans marked.
+
+    Parameters
+    ----------
+    times : ndarray, shape (T,)
+        Frame times in seconds.
+    belief, plausibility : ndarray, shape (T,)
+        bel and pl of ``hypothesis`` per frame.
+    conflict : ndarray, shape (T,)
+        Conflict K per frame.
+    requests : sequence of (start, end)
+        True request periods (seconds), shaded.
+    dropouts : dict, optional
+        ``sensor -> [(start, end), ...]``, drawn as bars under the plot.
+    """
+    plt = _plt()
+    dropouts = dropouts or {}
+    fig, (ax, ax2) = plt.subplots(2, 1, figsize=(11, 4.8), sharex=True,
+                                  gridspec_kw={"height_ratios": [3, 1]})
+    for k, (s, e) in enumerate(requests):
+        ax.axvspan(s, e, color="tab:green", alpha=0.15, lw=0,
+                   label="true request period" if k == 0 else None)
+    ax.fill_between(times, belief, plausibility, color="tab:blue", alpha=0.25,
+                    label=f"[bel, pl]({hypothesis})")
+    ax.plot(times, belief, color="tab:blue", lw=0.8, label=f"bel({hypothesis})")
+    ax.plot(times, plausibility, color="tab:blue", lw=0.5, ls="--", label=f"pl({hypothesis})")
+    ax.plot(times, conflict, color="tab:red", lw=0.6, label="conflict K")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_ylabel("belief / conflict")
+    ax.set_title(title + (f" ({SIMULATED})" if simulated else ""))
+    ax.legend(fontsize=7, loc="upper right", ncol=3)
+    names = list(dropouts)
+    for i, n in enumerate(names):
+        for s, e in dropouts[n]:
+            ax2.broken_barh([(s, max(e - s, 1e-3))], (i - 0.4, 0.8), color="tab:orange")
+    ax2.set_yticks(range(len(names)))
+    ax2.set_yticklabels(names or [""], fontsize=8)
+    ax2.set_ylim(-0.6, max(len(names), 1) - 0.4)
+    ax2.set_xlabel("time (s)")
+    ax2.set_ylabel("dropped", fontsize=8)
+    return _save(fig, Path(path))
+
+
+def draw_figures(doc: dict[str, Any], directory: str | Path) -> list[Path]:
+    """Every figure the results support, written as PNGs into ``directory``."""
+    d = Path(directory)
+    out: list[Path] = []
+    exps = doc.get("experiments")
+    if exps:
+        for key, e in exps.items():
+            names = [n for n in e["configs"] if n in doc["configs"]]
+            if key == "dropout":
+                for n in names:
+                    if n in doc.get("dropout", {}):
+                        out.append(plot_dropout(doc, n, d / f"dropout_{n}.png"))
+                continue
+            dashed = [n for n in names if n.startswith(("dtw", "lstm_bte"))]
+            out.append(plot_f1(doc, names, d / f"f1_{key}.png", e["title"], dashed=dashed))
+            out.append(plot_pof_poc(doc, names, d / f"pof_poc_{key}.png", e["title"]))
+    else:
+        names = list(doc["configs"])
+        dashed = [n for n in names if doc["configs"][n]["kind"] == "dtw"]
+        out.append(plot_f1(doc, names, d / "f1_tau.png", "F1 against τ", dashed=dashed))
+        out.append(plot_pof_poc(doc, names, d / "pof_poc.png", "PoF and PoC"))
+        fusion = [n for n in names if doc["configs"][n]["kind"] == "fusion"]
+        if len(fusion) > 1:
+            out.append(plot_f1(doc, fusion, d / "f1_fusion.png", "Fusion configurations"))
+        for n in doc.get("dropout", {}):
+            out.append(plot_dropout(doc, n, d / f"dropout_{n}.png"))
+    return out
+
+
+def write_report(doc: dict[str, Any], directory: str | Path,
+                 extra_figures: Sequence[str | Path] = ()) -> Path:
+    """Write results.json, the figures and report.md into ``directory``; returns report.md."""
+    d = Path(directory)
+    d.mkdir(parents=True, exist_ok=True)
+    write_results(doc, d)
+    figs = [str(p) for p in draw_figures(doc, d)] + [str(p) for p in extra_figures]
+    path = d / "report.md"
+    _atomic_write(path, render_markdown(doc, figs))
+    return path
+
+
+def render(directory: str | Path) -> Path:
+    """Rebuild report.md and the figures from the directory's results.json."""
+    doc = read_results(directory)
+    extra = sorted(str(p) for p in Path(directory).glob("belief*.png"))
+    return write_report(doc, directory, extra_figures=extra)
