@@ -68,6 +68,7 @@ __all__ = [
     "cross_validate",
     "summarize",
     "mean_se",
+    "NearestCentroid",
 ]
 
 #: The paper's fractions of a segment: 10 %, 20 %, ..., 100 %.
@@ -875,8 +876,13 @@ def summarize(folds: Sequence[FoldResult]) -> dict[str, Any]:
 CHANCE_STRATEGIES = ("stratified", "uniform", "majority")
 
 
+def _is_model(obj: Any) -> bool:
+    # A model instance with clone(); a class is a factory even though it has these attributes.
+    return not isinstance(obj, type) and hasattr(obj, "fit") and hasattr(obj, "clone")
+
+
 def _new_model(make_model: Any) -> Any:
-    if hasattr(make_model, "fit") and hasattr(make_model, "clone"):
+    if _is_model(make_model):
         return make_model.clone()
     if callable(make_model):
         return make_model()
@@ -1001,8 +1007,7 @@ def cross_validate(make_model: Any, segments: Segments | str | os.PathLike[str],
     if backend not in BACKENDS:
         raise EvaluationError(f"The 'backend' parameter of cross_validate must be one of "
                               f"{list(BACKENDS)}; got {backend!r}")
-    if not (hasattr(make_model, "fit") and hasattr(make_model, "clone")) and not callable(
-            make_model):
+    if not _is_model(make_model) and not callable(make_model):
         raise EvaluationError(f"The 'make_model' parameter of cross_validate must be a callable "
                               f"returning a model, or a model with clone(); got "
                               f"{type(make_model).__name__}")
@@ -1015,3 +1020,68 @@ def cross_validate(make_model: Any, segments: Segments | str | os.PathLike[str],
                         scheduler=scheduler, shared=shared, progress=progress,
                         label=f"{len(folds)} folds")
     return CVResult(taus=t, column=column, folds=tuple(results))
+
+
+class NearestCentroid:
+    """A small, deterministic early classifier that follows the model protocol.
+
+    For tests, docs and as a floor to beat: each class is represented by the
+    mean of all valid training frames of its segments (per channel); at frame
+    t a segment is assigned the class whose centroid is nearest (Euclidean)
+    to the running mean of its frames ``0..t`` — causal, so the prediction at
+    τ uses the first ``ceil(τL)`` frames only.
+
+    Parameters
+    ----------
+    channels : sequence of str or None
+        Channels to use (all when None).
+
+    Attributes
+    ----------
+    centroids_ : ndarray, shape (K, C)
+    classes_ : ndarray of int, shape (K,)
+    train_groups_ : tuple
+        The subjects it was fitted on (to check that folds do not leak).
+    """
+
+    def __init__(self, channels: Sequence[str] | None = None) -> None:
+        self.channels = channels
+
+    def get_params(self) -> dict[str, Any]:
+        """Constructor parameters, verbatim."""
+        return {"channels": self.channels}
+
+    def clone(self) -> NearestCentroid:
+        """A new, unfitted model with the same parameters."""
+        return type(self)(**self.get_params())
+
+    def _x(self, seg: Segments) -> np.ndarray:
+        return (seg.select_channels(list(self.channels)) if self.channels else seg).X
+
+    def fit(self, train: Segments) -> NearestCentroid:
+        """Class centroids from the valid frames of ``train``."""
+        x = self._x(train).astype(np.float64)
+        valid = train.valid
+        self.classes_ = train.classes
+        self.centroids_ = np.stack([x[valid & (train.y == k)[:, None]].mean(axis=0)
+                                    for k in self.classes_])
+        self.train_groups_ = tuple(np.unique(train.subject).tolist())
+        return self
+
+    def per_frame(self, test: Segments) -> np.ndarray:
+        """Label at every frame, shape ``(N, L_max)`` (-1 in the padding)."""
+        if not hasattr(self, "centroids_"):
+            from evidence.exceptions import NotFittedError
+            raise NotFittedError("NearestCentroid.per_frame: call fit(train) first")
+        x = np.nan_to_num(self._x(test).astype(np.float64))
+        running = np.cumsum(x, axis=1) / np.arange(1, x.shape[1] + 1)[None, :, None]
+        d = ((running[:, :, None, :] - self.centroids_[None, None]) ** 2).sum(-1)
+        labels = self.classes_[np.argmin(d, axis=-1)]
+        return np.where(test.valid, labels, -1)
+
+    def predict(self, test: Segments, taus: Sequence[float] = TAUS) -> np.ndarray:
+        """Labels at every τ, shape ``(N_test, n_taus)``."""
+        return predictions_at_taus(self.per_frame(test), test.lengths, taus)
+
+    def __repr__(self) -> str:
+        return f"NearestCentroid(channels={self.channels!r})"
