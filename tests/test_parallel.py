@@ -1,0 +1,100 @@
+"""Fold runners: joblib (in process, loky processes, threads) and Dask give the same results."""
+
+from __future__ import annotations
+
+import functools
+import json
+import operator
+
+import numpy as np
+import pytest
+
+from predictors.evaluation import NearestCentroid, cross_validate
+from predictors.parallel import run_folds
+from test_evaluation import synthetic
+
+distributed = pytest.importorskip("distributed")
+
+
+def _square_plus(shared, item):
+    return item * item + shared["offset"]
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    """A two-worker cluster on the loopback interface only, closed cleanly afterwards."""
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
+                                  protocol="tcp", host="127.0.0.1",
+                                  dashboard_address=None) as c:
+        yield c
+
+
+def test_run_folds_in_process_keeps_order():
+    assert run_folds(operator.neg, [3, 1, 2]) == [-3, -1, -2]
+    assert run_folds(_square_plus, range(4), shared={"offset": 1}) == [1, 2, 5, 10]
+
+
+@pytest.mark.parametrize("prefer", ["processes", "threads"])
+def test_run_folds_joblib_parallel_equals_serial(prefer):
+    items = list(range(7))
+    serial = run_folds(_square_plus, items, shared={"offset": 3})
+    assert run_folds(_square_plus, items, n_jobs=2, prefer=prefer, shared={"offset": 3}) == serial
+
+
+def test_run_folds_dask_equals_joblib(cluster):
+    items = list(range(9))
+    expected = run_folds(_square_plus, items, shared={"offset": 2})
+    ticks = []
+    got = run_folds(_square_plus, items, backend="dask", scheduler=cluster.scheduler_address,
+                    shared={"offset": 2}, progress=lambda d, t: ticks.append(d))
+    assert got == expected and ticks == list(range(1, 10))
+    with distributed.Client(cluster.scheduler_address, set_as_default=False) as client:
+        assert run_folds(operator.neg, [1, 2], backend="dask", scheduler=client) == [-1, -2]
+        # The caller's client stays open.
+        assert client.status == "running"
+
+
+def test_cross_validate_identical_on_every_backend(cluster):
+    seg = synthetic(n_subjects=3, per_class=3)
+    model = functools.partial(NearestCentroid, channels=["s0.c0"])
+    serial = cross_validate(model, seg).to_dict()
+    loky = cross_validate(model, seg, n_jobs=2).to_dict()
+    dask = cross_validate(model, seg, backend="dask", scheduler=cluster.scheduler_address
+                          ).to_dict()
+    assert json.dumps(serial, sort_keys=True) == json.dumps(loky, sort_keys=True)
+    assert json.dumps(serial, sort_keys=True) == json.dumps(dask, sort_keys=True)
+
+
+def test_run_folds_argument_errors():
+    with pytest.raises(ValueError, match=r"'backend' parameter of run_folds must be one of \['joblib', 'dask'\]; got 'ray'"):
+        run_folds(abs, [1], backend="ray")
+    with pytest.raises(ValueError, match="'scheduler' parameter of run_folds is for backend='dask'"):
+        run_folds(abs, [1], scheduler="tcp://127.0.0.1:1")
+    with pytest.raises(ValueError, match="'prefer' parameter"):
+        run_folds(abs, [1], prefer="gpus")
+    with pytest.raises(TypeError, match="'progress' parameter of run_folds"):
+        run_folds(abs, [1], progress="yes")
+    with pytest.raises(ValueError, match="'scheduler' parameter of run_folds must be an address"):
+        run_folds(abs, [1], backend="dask", scheduler=42)
+
+
+def test_dask_without_a_scheduler_is_a_clear_error():
+    with pytest.raises(ValueError, match="backend='dask' needs a scheduler"):
+        run_folds(abs, [1], backend="dask")
+
+
+def test_errors_in_a_fold_reach_the_caller(cluster):
+    with pytest.raises(TypeError):
+        run_folds(abs, ["x"], backend="dask", scheduler=cluster.scheduler_address)
+    with pytest.raises(TypeError):
+        run_folds(abs, ["x", "y"], n_jobs=2)
+
+
+@pytest.mark.slow
+def test_cross_validate_on_a_process_cluster():
+    seg = synthetic(n_subjects=3, per_class=3)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  host="127.0.0.1", dashboard_address=None) as c:
+        got = cross_validate(NearestCentroid, seg, backend="dask", scheduler=c.scheduler_address)
+    np.testing.assert_array_equal(got.predictions(len(seg)),
+                                  cross_validate(NearestCentroid, seg).predictions(len(seg)))
