@@ -467,8 +467,15 @@ class FusionModel(_Model):
         return out
 
     # -- the fusion ------------------------------------------------------------------
-    def fusion(self) -> Any:
-        """The :class:`evidence.Fusion` of this model's sources."""
+    def fusion(self, expected_length: float | None = None) -> Any:
+        """The :class:`evidence.Fusion` of this model's sources.
+
+        Sources in order: the sensors' LSTMs (``self.sensors_``), then
+        ``context`` (:class:`~context.task_progress.TaskProgress`, with the
+        true segment length as the paper, or ``expected_length`` on streams),
+        then ``previous`` (:class:`~context.recursion.TemporalRecursion`,
+        reliability ``1 - prev.discount``; 1 is the paper's).
+        """
         from evidence import Fusion
 
         cfg = self.config
@@ -476,12 +483,13 @@ class FusionModel(_Model):
         if cfg.context.enabled:
             from context.task_progress import TaskProgress
 
-            sources.append(TaskProgress(self.frame_, a=cfg.context.a, step=cfg.context.step))
+            sources.append(TaskProgress("context", self.frame_, a=cfg.context.a,
+                                        slope=cfg.context.step, expected_length=expected_length))
         if cfg.prev.enabled:
             from context.recursion import TemporalRecursion
 
-            kw = {"discount": cfg.prev.discount} if cfg.prev.discount else {}
-            sources.append(TemporalRecursion(self.frame_, **kw))
+            sources.append(TemporalRecursion("previous", self.frame_,
+                                             reliability=1.0 - float(cfg.prev.discount)))
         return Fusion(self.frame_, sources, rule=cfg.rule)
 
     def features(self, test: Any) -> dict[str, np.ndarray]:
@@ -506,13 +514,11 @@ class FusionModel(_Model):
     def run(self, test: Any, scenario: str = "none", seed: int | None = None) -> Any:
         """The fusion trace over the test segments, batch ``(N, L_max)``."""
         fusion = self.fusion()
-        names = [src.name for src in fusion.sources] if hasattr(fusion, "sources") else None
         smask = self.sensor_mask(test, scenario, seed)
         n_src = len(self.sensors_) + int(self.config.context.enabled) + \
             int(self.config.prev.enabled)
         mask = np.zeros(smask.shape[:2] + (n_src,), dtype=bool)
         mask[:, :, :len(self.sensors_)] = smask
-        del names
         return fusion.run(self.features(test), dropout=mask, lengths=np.asarray(test.lengths))
 
     def predict_frames(self, test: Any, scenario: str = "none") -> np.ndarray:
