@@ -1,0 +1,981 @@
+"""Per-frame fusion of evidence sources, with dropout, in batch or streaming mode.
+
+:class:`Fusion` combines, at every frame, the masses of its sources —
+sensors, context, and the temporal recursion of the previous fused mass — by a
+combination rule (Dempster's by default), optionally after per-source
+discounting. The topology is a :mod:`networkx` DAG::
+
+    source ──► discount:source ──► combination node ──► ... ──► output node
+
+by default every source into one Dempster node; e.g. ``{"sensors":
+("dempster", [...]), "fused": ("yager", ["sensors", "context"])}`` fuses the
+sensors first and then the context by Yager's rule. :attr:`Fusion.graph`
+returns the graph and :meth:`Fusion.draw` writes it as a PNG.
+
+:meth:`Fusion.run` fuses a whole recording ``(T,)`` or a batch of segments
+``(N, T)`` at once; :meth:`Fusion.reset` / :meth:`Fusion.step` fuse one frame
+at a time, and :meth:`Fusion.run_streaming` runs the steps over a recording;
+both give the same :class:`Trace` (to rounding, see Notes of :meth:`run`).
+
+A dropped source (dropout mask True, or a frame past its segment's length)
+contributes the vacuous mass, the neutral element of the conjunctive rules;
+when every source is dropped the fused mass is vacuous and ``K = 0``.
+
+This module runs sources; it does not find them (:mod:`evidence._registry`)
+or describe dropout (:mod:`evidence.dropout`).
+
+References
+----------
+.. [1] T. Zhou, J. P. Wachs, "Early prediction for physical human robot
+   collaboration in the operating room", Sec. V (DST fusion of sensors,
+   context and the previous decision).
+.. [2] G. Shafer, *A Mathematical Theory of Evidence*, Princeton, 1976.
+.. [3] P. Smets, R. Kennes, "The transferable belief model", Artificial
+   Intelligence 66, 1994 (commonalities, the conjunctive rule).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import tempfile
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import networkx as nx
+import numpy as np
+
+from evidence import _fmt
+from evidence._frame import Frame
+from evidence._mass import Mass
+from evidence.dropout import dropout_mask
+from evidence.exceptions import FrameMismatchError, InvalidMassError, TotalConflictError
+from evidence.sources import EvidenceSource, FusionState, mask_values
+
+__all__ = ["Fusion", "Trace", "FrameResult"]
+
+_DECISIONS = ("pignistic", "belief", "plausibility")
+_FORMAT = "earlyturn-trace/1"
+
+
+def _wrap(frame: Frame, values: np.ndarray) -> Mass:
+    return Mass(frame, values, validate=False)
+
+
+def _vacuous_values(shape: tuple[int, ...], size: int) -> np.ndarray:
+    out = np.zeros(shape + (size,))
+    out[..., -1] = 1.0
+    return out
+
+
+def _decide(frame: Frame, values: np.ndarray, method: str) -> np.ndarray:
+    """Index of the chosen hypothesis per batch position; -1 where the mass is vacuous."""
+    m = _wrap(frame, values)
+    if method == "pignistic":
+        score = m.pignistic(on_total_conflict="nan")
+    elif method == "belief":
+        score = values[..., [1 << i for i in range(len(frame))]]
+    else:
+        score = m.pl()[..., [1 << i for i in range(len(frame))]]
+    score = np.nan_to_num(score, nan=-1.0)
+    out = np.argmax(score, axis=-1).astype(np.int64)
+    out[values[..., -1] >= 1.0] = -1
+    return out
+
+
+# ---------------------------------------------------------------------------
+# the result
+# ---------------------------------------------------------------------------
+class FrameResult:
+    """What :meth:`Fusion.step` returns for one frame (batch ``lead``).
+
+    Attributes
+    ----------
+    t : int
+        The frame index.
+    fused : Mass
+        Batch ``lead``.
+    conflict : ndarray, ``lead``
+        K of the conjunctive combination of every (discounted) input.
+    sources : dict of str to Mass
+        Each source's own mass (vacuous when dropped), batch ``lead``.
+    present : ndarray of bool, ``lead + (n_sources,)``
+    decision : ndarray of int, ``lead``
+        Index into the frame of the chosen hypothesis, -1 when fused is vacuous.
+    high_conflict : ndarray of bool, ``lead``
+    """
+
+    __slots__ = ("t", "fused", "conflict", "sources", "present", "decision", "high_conflict")
+
+    def __init__(self, t: int, fused: Mass, conflict: np.ndarray, sources: dict[str, Mass],
+                 present: np.ndarray, decision: np.ndarray, high_conflict: np.ndarray) -> None:
+        self.t = t
+        self.fused = fused
+        self.conflict = conflict
+        self.sources = sources
+        self.present = present
+        self.decision = decision
+        self.high_conflict = high_conflict
+
+    def __repr__(self) -> str:
+        return (f"FrameResult(t={self.t}, fused={self.fused!r}, conflict={np.round(self.conflict, 4)!r}, "
+                f"present={self.present.tolist()!r})")
+
+
+class Trace:
+    """Per-frame results of a fusion run: batch ``(*lead, T)`` everywhere.
+
+    Parameters
+    ----------
+    frame : Frame
+    source_names : sequence of str
+        In fusion order (the last axis of ``present``).
+    fused : Mass
+        Batch ``(*lead, T)``.
+    conflict : ndarray, ``(*lead, T)``
+        K of the conjunctive combination of every (discounted) source mass at
+        that frame, in [0, 1] (0 when every source is dropped).
+    sources : mapping of str to Mass
+        Each source's own mass, batch ``(*lead, T)``, vacuous where dropped.
+    present : ndarray of bool, ``(*lead, T, n_sources)``
+        False where the source was dropped (by dropout or padding).
+    decision : ndarray of int, ``(*lead, T)``
+        Index (into ``frame``) of the hypothesis chosen from the fused mass by
+        ``decision_method``; -1 where the fused mass is vacuous.
+    conflict_threshold : float
+        ``high_conflict = conflict > conflict_threshold``.
+    decision_method : {"pignistic", "belief", "plausibility"}
+    lengths : ndarray of int, ``lead``, optional
+        Segment lengths, when the run had them.
+
+    Examples
+    --------
+    >>> import numpy as np, evidence as ev
+    >>> f = ev.Frame(["operating", "requesting"])
+    >>> a = ev.ConstantSource("a", f, {"requesting": 0.6, ("operating", "requesting"): 0.4})
+    >>> b = ev.ConstantSource("b", f, {"operating": 0.5, ("operating", "requesting"): 0.5})
+    >>> trace = ev.Fusion(f, [a, b]).run({}, n_frames=3)
+    >>> np.round(trace.belief("requesting"), 4).tolist(), np.round(trace.conflict, 4).tolist()
+    ([0.4286, 0.4286, 0.4286], [0.3, 0.3, 0.3])
+    """
+
+    def __init__(self, frame: Frame, source_names: Sequence[str], fused: Mass, conflict: np.ndarray,
+                 sources: Mapping[str, Mass], present: np.ndarray, decision: np.ndarray,
+                 conflict_threshold: float, decision_method: str = "pignistic",
+                 lengths: np.ndarray | None = None) -> None:
+        self.frame = frame
+        self.source_names = tuple(source_names)
+        self.fused = fused
+        self.conflict = np.asarray(conflict, dtype=float)
+        self.sources = dict(sources)
+        self.present = np.asarray(present, dtype=bool)
+        self.decision = np.asarray(decision, dtype=np.int64)
+        self.conflict_threshold = float(conflict_threshold)
+        self.decision_method = decision_method
+        self.lengths = None if lengths is None else np.asarray(lengths)
+
+    # -- queries ---------------------------------------------------------------
+    @property
+    def batch_shape(self) -> tuple[int, ...]:
+        """``(*lead, T)``."""
+        return self.fused.batch_shape
+
+    def __len__(self) -> int:
+        return self.fused.batch_shape[-1]
+
+    @property
+    def high_conflict(self) -> np.ndarray:
+        """Bool ``(*lead, T)``: conflict above the threshold, the first sign of a faulty sensor."""
+        return self.conflict > self.conflict_threshold
+
+    def belief(self, subset: Any = None) -> np.ndarray:
+        """Belief of the fused mass: ``(*lead, T)`` for ``subset``, ``(*lead, T, n)`` for every hypothesis."""
+        if subset is None:
+            return np.stack([self.fused.bel(h) for h in self.frame], axis=-1)
+        return np.asarray(self.fused.bel(subset))
+
+    def plausibility(self, subset: Any = None) -> np.ndarray:
+        """Plausibility of the fused mass (shapes as :meth:`belief`)."""
+        if subset is None:
+            return np.stack([self.fused.pl(h) for h in self.frame], axis=-1)
+        return np.asarray(self.fused.pl(subset))
+
+    def __repr__(self) -> str:
+        hc = int(np.count_nonzero(self.high_conflict))
+        return (f"Trace(batch_shape={self.batch_shape}, frame={self.frame!r}, sources={list(self.source_names)!r}, "
+                f"mean K={float(np.mean(self.conflict)) if self.conflict.size else 0.0:.3f}, "
+                f"high-conflict frames={hc})")
+
+    def allclose(self, other: Trace, *, rtol: float = 1e-9, atol: float = 1e-12) -> bool:
+        """Same sources, presence, decisions, and masses and conflict equal within tolerance."""
+        return (self.frame == other.frame and self.source_names == other.source_names
+                and self.batch_shape == other.batch_shape
+                and bool(np.array_equal(self.present, other.present))
+                and np.allclose(self.fused.values, other.fused.values, rtol=rtol, atol=atol)
+                and np.allclose(self.conflict, other.conflict, rtol=rtol, atol=atol)
+                and all(np.allclose(self.sources[s].values, other.sources[s].values, rtol=rtol, atol=atol)
+                        for s in self.source_names))
+
+    # -- files -----------------------------------------------------------------
+    def _meta(self) -> dict[str, Any]:
+        return {"format": _FORMAT, "hypotheses": list(self.frame), "sources": list(self.source_names),
+                "lead_shape": list(self.batch_shape[:-1]), "n_frames": len(self),
+                "conflict_threshold": self.conflict_threshold, "decision_method": self.decision_method,
+                "lengths": None if self.lengths is None else np.asarray(self.lengths).tolist()}
+
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write the trace to ``path``: ``.npz`` or ``.csv`` by suffix (see ``docs/fusion.md``).
+
+        The file is written to a temporary name in the same folder and renamed,
+        so a crash leaves no partial file. Returns the path.
+        """
+        path = Path(path)
+        suffix = path.suffix.lower()
+        if suffix not in (".npz", ".csv"):
+            raise ValueError(f"The 'path' parameter of Trace.save must end in .npz or .csv. Got {str(path)!r}.")
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+        try:
+            with os.fdopen(fd, "wb") as fh:
+                if suffix == ".npz":
+                    self._write_npz(fh)
+                else:
+                    fh.write(self._csv_text().encode("utf-8"))
+            os.replace(tmp, path)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
+        return path
+
+    def _write_npz(self, fh: Any) -> None:
+        arrays: dict[str, np.ndarray] = {
+            "meta": np.array(json.dumps(self._meta())),
+            "fused": self.fused.values,
+            "conflict": self.conflict,
+            "present": self.present,
+            "decision": self.decision,
+        }
+        for i, s in enumerate(self.source_names):
+            arrays[f"source_{i}"] = self.sources[s].values
+        np.savez(fh, **arrays)
+
+    def _columns(self) -> list[str]:
+        lead = self.batch_shape[:-1]
+        subsets = [self.frame.format(a) for a in range(self.frame.size)]
+        cols = [f"i{k}" for k in range(len(lead))] + ["t"]
+        cols += [f"present:{s}" for s in self.source_names]
+        cols += ["conflict", "high_conflict", "decision"]
+        cols += [f"fused:{a}" for a in subsets]
+        for s in self.source_names:
+            cols += [f"{s}:{a}" for a in subsets]
+        return cols
+
+    def _csv_text(self) -> str:
+        buf = io.StringIO()
+        buf.write("# " + json.dumps(self._meta(), ensure_ascii=False) + "\n")
+        w = csv.writer(buf, lineterminator="\n")
+        w.writerow(self._columns())
+        lead = self.batch_shape[:-1]
+        T = len(self)
+        flat = lambda a, k: a.reshape((-1, k))  # noqa: E731 - local reshaper
+        B = int(np.prod(lead, dtype=int))
+        fused = flat(self.fused.values, self.frame.size)
+        own = [flat(self.sources[s].values, self.frame.size) for s in self.source_names]
+        present = self.present.reshape((-1, len(self.source_names)))
+        conflict, hc, dec = self.conflict.reshape(-1), self.high_conflict.reshape(-1), self.decision.reshape(-1)
+        r = lambda x: format(float(x), ".17g")  # noqa: E731 - exact float round trip
+        for b in range(B):
+            idx = list(np.unravel_index(b, lead)) if lead else []
+            for t in range(T):
+                row = b * T + t
+                cells = [str(int(i)) for i in idx] + [str(t)]
+                cells += [str(int(p)) for p in present[row]]
+                cells += [r(conflict[row]), str(int(hc[row])), str(int(dec[row]))]
+                cells += [r(v) for v in fused[row]]
+                for o in own:
+                    cells += [r(v) for v in o[row]]
+                w.writerow(cells)
+        return buf.getvalue()
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> Trace:
+        """Read a trace written by :meth:`save` (``.npz`` without pickle, or ``.csv``)."""
+        path = Path(path)
+        suffix = path.suffix.lower()
+        if suffix == ".npz":
+            with np.load(path, allow_pickle=False) as z:
+                meta = json.loads(str(z["meta"]))
+                cls._check_meta(meta, path)
+                frame = Frame(meta["hypotheses"])
+                names = meta["sources"]
+                sources = {s: Mass(frame, z[f"source_{i}"]) for i, s in enumerate(names)}
+                return cls(frame, names, Mass(frame, z["fused"]), z["conflict"], sources, z["present"],
+                           z["decision"], meta["conflict_threshold"], meta["decision_method"],
+                           None if meta["lengths"] is None else np.asarray(meta["lengths"]))
+        if suffix == ".csv":
+            return cls._load_csv(path)
+        raise ValueError(f"The 'path' parameter of Trace.load must end in .npz or .csv. Got {str(path)!r}.")
+
+    @staticmethod
+    def _check_meta(meta: Any, path: Path) -> None:
+        if not isinstance(meta, dict) or meta.get("format") != _FORMAT:
+            raise ValueError(f"{str(path)!r} is not an earlyturn trace file (expected format {_FORMAT!r}, "
+                             f"got {meta.get('format') if isinstance(meta, dict) else meta!r}).")
+
+    @classmethod
+    def _load_csv(cls, path: Path) -> Trace:
+        text = path.read_text(encoding="utf-8")
+        first, _, body = text.partition("\n")
+        if not first.startswith("# "):
+            raise ValueError(f"{str(path)!r} is not an earlyturn trace CSV: the first line must be '# {{meta}}'.")
+        meta = json.loads(first[2:])
+        cls._check_meta(meta, path)
+        frame = Frame(meta["hypotheses"])
+        names = meta["sources"]
+        lead = tuple(meta["lead_shape"])
+        T = int(meta["n_frames"])
+        rows = list(csv.reader(io.StringIO(body)))
+        header, data = rows[0], rows[1:]
+        probe = cls(frame, names, Mass.vacuous(frame, lead + (T,)), np.zeros(lead + (T,)),
+                    {s: Mass.vacuous(frame, lead + (T,)) for s in names},
+                    np.ones(lead + (T, len(names)), bool), np.zeros(lead + (T,), np.int64),
+                    meta["conflict_threshold"])
+        if header != probe._columns():
+            raise ValueError(f"{str(path)!r}: the CSV columns do not match its metadata; expected "
+                             f"{probe._columns()!r}, got {header!r}.")
+        B = int(np.prod(lead, dtype=int))
+        if len(data) != B * T:
+            raise ValueError(f"{str(path)!r}: expected {B * T} rows for batch {lead + (T,)}, got {len(data)}.")
+        k, n, size = len(lead) + 1, len(names), frame.size
+        arr = np.array([[float(c) for c in row[k:]] for row in data]).reshape((B * T, -1))
+        present = arr[:, :n].astype(bool)
+        conflict, dec = arr[:, n], arr[:, n + 2].astype(np.int64)
+        off = n + 3
+        fused = arr[:, off:off + size]
+        own = {s: arr[:, off + size * (i + 1): off + size * (i + 2)] for i, s in enumerate(names)}
+        shp = lead + (T,)
+        return cls(frame, names, Mass(frame, fused.reshape(shp + (size,))), conflict.reshape(shp),
+                   {s: Mass(frame, v.reshape(shp + (size,))) for s, v in own.items()},
+                   present.reshape(shp + (n,)), dec.reshape(shp), meta["conflict_threshold"],
+                   meta["decision_method"], None if meta["lengths"] is None else np.asarray(meta["lengths"]))
+
+    @classmethod
+    def from_frames(cls, results: Sequence[FrameResult], frame: Frame, source_names: Sequence[str],
+                    conflict_threshold: float, decision_method: str = "pignistic",
+                    lengths: np.ndarray | None = None) -> Trace:
+        """Stack the :class:`FrameResult` of consecutive :meth:`Fusion.step` calls into a trace."""
+        if not results:
+            raise ValueError("Trace.from_frames needs at least one FrameResult. Got none.")
+        ax = results[0].fused.ndim  # the new time axis goes after the lead axes
+        fused = Mass.stack([r.fused for r in results], axis=ax)
+        sources = {s: Mass.stack([r.sources[s] for r in results], axis=ax) for s in source_names}
+        return cls(frame, source_names, fused, np.stack([r.conflict for r in results], axis=ax), sources,
+                   np.stack([r.present for r in results], axis=ax),
+                   np.stack([r.decision for r in results], axis=ax), conflict_threshold,
+                   decision_method, lengths)
+
+
+# ---------------------------------------------------------------------------
+# the engine
+# ---------------------------------------------------------------------------
+class Fusion:
+    """Fuse evidence sources frame by frame through a DAG of combination rules.
+
+    Parameters
+    ----------
+    frame : Frame
+        Every source must be on this frame.
+    sources : sequence of EvidenceSource
+        Distinct names; the order is the order of dropout columns and of
+        :attr:`Trace.source_names`. At most the recursive ones
+        (``recursive = True``, e.g. :class:`context.recursion.TemporalRecursion`)
+        read the previous fused mass; they must be streaming.
+    rule : str, default "dempster"
+        The rule of the default single combination node (one of
+        :data:`evidence.RULES`). Ignored when ``topology`` is given.
+    discount : mapping of str to float, optional
+        Reliability per source name (1 keeps the mass, 0 makes it vacuous);
+        unnamed sources are not discounted.
+    topology : mapping or networkx.DiGraph, optional
+        Combination nodes as ``{node: (rule, [inputs])}``, inputs being source
+        names or other nodes; exactly one node (the output) feeds no other.
+        Every source must feed exactly one node. Or a DiGraph as returned by
+        :attr:`graph`.
+    conflict_threshold : float, default 0.5
+        Frames with ``K`` above it are flagged in :attr:`Trace.high_conflict`.
+    decision : {"pignistic", "belief", "plausibility"}, default "pignistic"
+        How :attr:`Trace.decision` picks a hypothesis: the largest pignistic
+        probability, belief or plausibility of a singleton.
+
+    Raises
+    ------
+    FrameMismatchError
+        A source on another frame (both frames named).
+    ValueError, TypeError
+        Duplicate names, an unknown rule, a bad topology (named), a
+        recursive source that cannot stream.
+
+    Notes
+    -----
+    With one undiscounted recursive source feeding a Dempster output node
+    (the paper's ``TE_10 + prev + context``), the recursion
+    ``fused_t = fused_{t-1} ⊕ others_t`` is a running product of
+    commonalities, ``Q_t(A) ∝ Π_{s ≤ t} q_s(A)`` for ``A ≠ ∅``, and
+    :meth:`run` computes it for all frames at once as a cumulative sum of
+    log-commonalities, restarted where the recursion is dropped and
+    normalised per frame. Any other recursion (discounted, another rule)
+    loops over time, vectorised over the lead batch.
+
+    Examples
+    --------
+    >>> import numpy as np, evidence as ev
+    >>> from evidence.sources import FunctionSource
+    >>> f = ev.Frame(["operating", "requesting"])
+    >>> def bayes(p):                        # p(requesting) per frame -> Bayesian masses
+    ...     return np.stack([0 * p[:, 0], 1 - p[:, 0], p[:, 0], 0 * p[:, 0]], axis=-1)
+    >>> myo = FunctionSource("myo", f, bayes)
+    >>> kinect = FunctionSource("kinect", f, bayes)
+    >>> fusion = ev.Fusion(f, [myo, kinect])
+    >>> trace = fusion.run({"myo": np.array([[0.7], [0.6]]), "kinect": np.array([[0.6], [0.2]])})
+    >>> np.round(trace.belief("requesting"), 3).tolist()
+    [0.778, 0.273]
+    >>> mask = np.array([[False, True], [False, False]])     # kinect lost at frame 0
+    >>> np.round(fusion.run({"myo": np.array([[0.7], [0.6]]), "kinect": np.array([[0.6], [0.2]])},
+    ...                     dropout=mask).belief("requesting"), 3).tolist()
+    [0.7, 0.273]
+    """
+
+    def __init__(self, frame: Frame, sources: Sequence[EvidenceSource], rule: str = "dempster", *,
+                 discount: Mapping[str, float] | None = None, topology: Any = None,
+                 conflict_threshold: float = 0.5, decision: str = "pignistic") -> None:
+        from evidence._rules import RULES
+        if not isinstance(frame, Frame):
+            raise TypeError(f"The 'frame' parameter of Fusion must be an evidence.Frame. Got {frame!r}.")
+        srcs = list(sources)
+        if not srcs:
+            raise ValueError("The 'sources' parameter of Fusion must name at least one source. Got none.")
+        names: list[str] = []
+        for s in srcs:
+            if not isinstance(s, EvidenceSource) and not hasattr(s, "evaluate"):
+                raise TypeError(f"Fusion sources must be evidence sources. Got {s!r}.")
+            if getattr(s, "frame", None) != frame:
+                raise FrameMismatchError(f"Fusion: source {getattr(s, 'name', s)!r} is on "
+                                         f"{getattr(s, 'frame', None)!r}, but the fusion frame is {frame!r}.")
+            if s.name in names:
+                raise ValueError(f"Fusion sources must have distinct names. Got {s.name!r} twice.")
+            if getattr(s, "recursive", False) and not getattr(s, "streaming", False):
+                raise ValueError(f"Fusion: the recursive source {s.name!r} must be streaming (it is fed the "
+                                 "previous fused mass frame by frame).")
+            names.append(s.name)
+        if not isinstance(rule, str) or rule not in RULES:
+            raise ValueError(f"The 'rule' parameter of Fusion must be one of {sorted(RULES)}. Got {rule!r}.")
+        if decision not in _DECISIONS:
+            raise ValueError(f"The 'decision' parameter of Fusion must be one of {list(_DECISIONS)}. "
+                             f"Got {decision!r}.")
+        if isinstance(conflict_threshold, bool) or not isinstance(conflict_threshold, (int, float)) \
+                or not 0.0 <= conflict_threshold <= 1.0:
+            raise ValueError("The 'conflict_threshold' parameter of Fusion must be a number in [0, 1]. "
+                             f"Got {conflict_threshold!r}.")
+        disc = dict(discount or {})
+        for k, r in disc.items():
+            if k not in names:
+                raise ValueError(f"The 'discount' parameter of Fusion names {k!r}, which is not a source "
+                                 f"({names!r}).")
+            if isinstance(r, bool) or not isinstance(r, (int, float, np.floating)) or not 0.0 <= r <= 1.0:
+                raise ValueError(f"The 'discount' reliability of source {k!r} must be in [0, 1]. Got {r!r}.")
+        self.frame = frame
+        self.sources = srcs
+        self.rule = rule
+        self.discount = disc
+        self.topology = topology
+        self.conflict_threshold = float(conflict_threshold)
+        self.decision = decision
+        self._names = names
+        self._graph = self._build_graph(topology, rule, RULES)
+        self._order = [n for n in nx.topological_sort(self._graph) if self._graph.nodes[n]["kind"] == "combine"]
+        self._output = next(n for n in self._order if self._graph.out_degree(n) == 0)
+        self._recursive = [s.name for s in srcs if getattr(s, "recursive", False)]
+        self._stream: dict[str, Any] | None = None
+
+    # -- topology ----------------------------------------------------------------
+    def _build_graph(self, topology: Any, rule: str, rules: Mapping[str, Any]) -> nx.DiGraph:
+        g = nx.DiGraph()
+        for s in self.sources:
+            g.add_node(s.name, kind="source", source=s)
+            d = f"discount:{s.name}"
+            g.add_node(d, kind="discount", reliability=float(self.discount.get(s.name, 1.0)))
+            g.add_edge(s.name, d)
+        if topology is None:
+            spec: dict[str, tuple[str, list[str]]] = {"fused": (rule, list(self._names))}
+        elif isinstance(topology, nx.DiGraph):
+            spec = {n: (a["rule"], [p if topology.nodes[p].get("kind") != "discount"
+                                    else topology.nodes[p].get("source_name", p.split(":", 1)[1])
+                                    for p in topology.predecessors(n)])
+                    for n, a in topology.nodes(data=True) if a.get("kind") == "combine"}
+        elif isinstance(topology, Mapping):
+            spec = {}
+            for node, v in topology.items():
+                try:
+                    r, inputs = v
+                except (TypeError, ValueError):
+                    raise ValueError(f"The 'topology' entry {node!r} of Fusion must be (rule, [inputs]). "
+                                     f"Got {v!r}.") from None
+                spec[node] = (r, list(inputs))
+        else:
+            raise TypeError("The 'topology' parameter of Fusion must be None, a mapping {node: (rule, inputs)} "
+                            f"or a networkx.DiGraph. Got {type(topology).__name__}.")
+        fed: dict[str, str] = {}
+        for node, (r, inputs) in spec.items():
+            if node in self._names or node.startswith("discount:"):
+                raise ValueError(f"Fusion topology: the node name {node!r} clashes with a source or discount node.")
+            if r not in rules:
+                raise ValueError(f"Fusion topology: node {node!r} has the unknown rule {r!r}; "
+                                 f"expected one of {sorted(rules)}.")
+            if not inputs:
+                raise ValueError(f"Fusion topology: node {node!r} has no inputs.")
+            g.add_node(node, kind="combine", rule=r)
+        for node, (r, inputs) in spec.items():
+            for inp in inputs:
+                if inp in self._names:
+                    if inp in fed:
+                        raise ValueError(f"Fusion topology: source {inp!r} feeds both {fed[inp]!r} and {node!r}; "
+                                         "each source must be fused once (evidence must be distinct).")
+                    fed[inp] = node
+                    g.add_edge(f"discount:{inp}", node)
+                elif inp in spec:
+                    g.add_edge(inp, node)
+                else:
+                    raise ValueError(f"Fusion topology: node {node!r} reads {inp!r}, which is neither a source "
+                                     f"({self._names!r}) nor a node ({sorted(spec)!r}).")
+        missing = [s for s in self._names if s not in fed]
+        if missing:
+            raise ValueError(f"Fusion topology: the sources {missing!r} feed no combination node.")
+        if not nx.is_directed_acyclic_graph(g):
+            raise ValueError(f"Fusion topology must be acyclic. Got the cycle {nx.find_cycle(g)!r}.")
+        sinks = [n for n in spec if g.out_degree(n) == 0]
+        if len(sinks) != 1:
+            raise ValueError(f"Fusion topology must have exactly one output node. Got {sinks!r}.")
+        for n in g.nodes:
+            if g.nodes[n]["kind"] == "discount":
+                g.nodes[n]["source_name"] = n.split(":", 1)[1]
+        return g
+
+    @property
+    def graph(self) -> nx.DiGraph:
+        """The topology (a copy): node attribute ``kind`` is source, discount or combine."""
+        return self._graph.copy()
+
+    @property
+    def output(self) -> str:
+        """Name of the output combination node."""
+        return self._output
+
+    def draw(self, path: str | os.PathLike[str]) -> Path:
+        """Draw the topology to a PNG file (needs matplotlib; imported only here)."""
+        import matplotlib
+        matplotlib.use("Agg", force=False)
+        import matplotlib.pyplot as plt
+
+        g = self._graph
+        depth: dict[str, int] = {}
+        for n in nx.topological_sort(g):
+            preds = list(g.predecessors(n))
+            depth[n] = 0 if not preds else 1 + max(depth[p] for p in preds)
+        h = g.copy()
+        for n in h.nodes:
+            h.nodes[n]["layer"] = depth[n]
+        pos = nx.multipartite_layout(h, subset_key="layer")
+        colours = {"source": "#8ecae6", "discount": "#ffb703", "combine": "#fb8500"}
+        labels = {}
+        for n, a in g.nodes(data=True):
+            if a["kind"] == "discount":
+                labels[n] = f"r={a['reliability']:g}"
+            elif a["kind"] == "combine":
+                labels[n] = f"{n}\n{a['rule']}"
+            else:
+                labels[n] = n
+        fig, ax = plt.subplots(figsize=(2.2 * (max(depth.values()) + 1), 0.9 * len(self.sources) + 1.5))
+        nx.draw_networkx(g, pos, ax=ax, labels=labels, node_size=1800, font_size=8,
+                         node_color=[colours[g.nodes[n]["kind"]] for n in g.nodes], arrows=True)
+        ax.set_axis_off()
+        fig.tight_layout()
+        path = Path(path)
+        fig.savefig(path, format="png", dpi=100)
+        plt.close(fig)
+        return path
+
+    def __repr__(self) -> str:
+        nodes = ", ".join(f"{n}={self._graph.nodes[n]['rule']}({', '.join(self._inputs(n))})" for n in self._order)
+        disc = f", discount={self.discount!r}" if self.discount else ""
+        return f"Fusion({nodes}{disc})"
+
+    def _inputs(self, node: str) -> list[str]:
+        out = []
+        for p in self._graph.predecessors(node):
+            a = self._graph.nodes[p]
+            out.append(a["source_name"] if a["kind"] == "discount" else p)
+        return out
+
+    # -- helpers -------------------------------------------------------------------
+    def _check_mass(self, src: EvidenceSource, m: Any, shape: tuple[int, ...], where: str) -> np.ndarray:
+        if not isinstance(m, Mass):
+            raise InvalidMassError(f"Fusion: source {src.name!r}.{where} must return an evidence.Mass. "
+                                   f"Got {type(m).__name__}.")
+        if m.frame != self.frame:
+            raise FrameMismatchError(f"Fusion: source {src.name!r}.{where} returned a mass on {m.frame!r}; "
+                                     f"expected {self.frame!r}.")
+        if m.batch_shape != shape:
+            raise InvalidMassError(f"Fusion: source {src.name!r}.{where} must return batch shape {shape}. "
+                                   f"Got {m.batch_shape}.")
+        return m.values
+
+    def _shape(self, inputs: Mapping[str, Any], n_frames: int | None,
+               lengths: Any) -> tuple[tuple[int, ...], int, dict[str, np.ndarray]]:
+        arrays: dict[str, np.ndarray] = {}
+        shape: tuple[int, ...] | None = None
+        who = None
+        unknown = [k for k in inputs if k not in self._names]
+        if unknown:
+            raise ValueError(f"Fusion.run: inputs given for {unknown!r}, which are not sources ({self._names!r}).")
+        for s in self.sources:
+            if not getattr(s, "needs_input", True):
+                continue
+            if s.name not in inputs:
+                raise ValueError(f"Fusion.run: the source {s.name!r} needs an input; pass inputs[{s.name!r}] of "
+                                 "shape (*lead, T, C).")
+            x = np.asarray(inputs[s.name])
+            k = int(getattr(s, "event_ndim", 1)) + 1
+            if x.ndim < k:
+                raise ValueError(f"Fusion.run: inputs[{s.name!r}] must have shape (*lead, T, C). Got {x.shape}.")
+            sh = tuple(x.shape[:x.ndim - k + 1])
+            if shape is None:
+                shape, who = sh, s.name
+            elif sh != shape:
+                raise ValueError(f"Fusion.run: inputs[{s.name!r}] has batch (*lead, T) = {sh}, but "
+                                 f"inputs[{who!r}] has {shape}; all sources must cover the same frames.")
+            arrays[s.name] = x
+        if shape is None:
+            if n_frames is None:
+                raise ValueError("Fusion.run: no source takes an input, so pass n_frames (and lengths for "
+                                 "segments) to say how many frames to fuse.")
+            lead = () if lengths is None else tuple(np.shape(lengths))
+            shape = lead + (int(n_frames),)
+        elif n_frames is not None and int(n_frames) != shape[-1]:
+            raise ValueError(f"Fusion.run: n_frames={n_frames} but the inputs have T = {shape[-1]}.")
+        if len(shape) < 1:
+            raise ValueError("Fusion.run: the inputs need a time axis.")
+        return shape[:-1], shape[-1], arrays
+
+    def _lengths(self, lengths: Any, lead: tuple[int, ...], T: int) -> np.ndarray | None:
+        if lengths is None:
+            return None
+        arr = np.asarray(lengths)
+        if not np.issubdtype(arr.dtype, np.integer):
+            if np.any(arr != np.round(arr)):
+                raise ValueError(f"The 'lengths' parameter of Fusion.run must be integers. Got {lengths!r}.")
+            arr = arr.astype(np.int64)
+        if arr.shape != lead:
+            raise ValueError(f"The 'lengths' parameter of Fusion.run must have the lead shape {lead}. "
+                             f"Got shape {arr.shape}.")
+        if np.any(arr < 0):
+            raise ValueError(f"The 'lengths' parameter of Fusion.run must be >= 0. Got {lengths!r}.")
+        return arr
+
+    def _fast_recursion(self) -> bool:
+        if len(self._recursive) != 1:
+            return False
+        name = self._recursive[0]
+        src = self._graph.nodes[name]["source"]
+        return (bool(getattr(src, "passthrough", False)) and self.discount.get(name, 1.0) == 1.0
+                and self._graph.nodes[self._output]["rule"] == "dempster"
+                and next(iter(self._graph.successors(f"discount:{name}"))) == self._output)
+
+    def _combine(self, node: str, masses: dict[str, np.ndarray]) -> np.ndarray:
+        from evidence._rules import combine
+        keys = list(self._graph.predecessors(node))
+        ms = [_wrap(self.frame, masses[k]) for k in keys]
+        return combine(ms, rule=self._graph.nodes[node]["rule"], names=self._inputs(node)).values
+
+    def _discounted(self, name: str, values: np.ndarray) -> np.ndarray:
+        r = self.discount.get(name, 1.0)
+        if r == 1.0:
+            return values
+        out = values * r
+        out[..., -1] += 1.0 - r
+        return out
+
+    def _conflict(self, arrays: list[np.ndarray]) -> np.ndarray:
+        from evidence._rules import conflict
+        return conflict([_wrap(self.frame, a) for a in arrays])
+
+    # -- batch ---------------------------------------------------------------------
+    def run(self, inputs: Mapping[str, Any], dropout: Any = None, lengths: Any = None, *,
+            n_frames: int | None = None, offset: int = 0, initial: Mass | None = None,
+            seed: int | None = None) -> Trace:
+        """Fuse every frame of a recording or a batch of segments at once.
+
+        Parameters
+        ----------
+        inputs : mapping of str to array
+            ``inputs[name]`` of shape ``(*lead, T, C)`` for every source that
+            takes input; context-only sources take none.
+        dropout : bool array, mapping, DropoutSchedule or None
+            Bool ``(T, n_sources)`` or ``(*lead, T, n_sources)``, True =
+            dropped, sources in fusion order; or any form
+            :func:`evidence.dropout.dropout_mask` accepts.
+        lengths : array of int, shape ``lead``, optional
+            True segment lengths: frames ``t >= lengths`` are padding, every
+            source is dropped there (vacuous fused mass, K = 0), and sources
+            that need the state (task progress) read them.
+        n_frames : int, optional
+            T, when no source takes input.
+        offset : int, default 0
+            Index of the first frame within its stream (for time-dependent sources).
+        initial : Mass, optional
+            The fused mass before the first frame (batch ``lead``), to continue
+            a recursion across chunks; default: none (vacuous).
+        seed : int, optional
+            For random dropout schedules without their own seed.
+
+        Returns
+        -------
+        Trace
+            Batch ``(*lead, T)``.
+
+        Raises
+        ------
+        TotalConflictError
+            Where the output node's Dempster rule meets total conflict (names
+            the sources and positions).
+
+        Notes
+        -----
+        Equal to :meth:`run_streaming` within floating-point rounding
+        (``1e-12`` in the tests): the vectorised recursion sums logarithms
+        where the stream multiplies, so they agree while no fused mass
+        underflows (a likelihood ratio beyond ``1e300``).
+        """
+        lead, T, arrays = self._shape(inputs, n_frames, lengths)
+        L = self._lengths(lengths, lead, T)
+        mask = dropout_mask(dropout, T, self._names, lead, seed=seed)
+        if L is not None:
+            mask |= (np.arange(T) >= L[..., None])[..., None]
+        shape = lead + (T,)
+        size = self.frame.size
+        own: dict[str, np.ndarray] = {}
+        vals: dict[str, np.ndarray] = {}
+        state = FusionState(t=None, lengths=L, previous=None, offset=int(offset), batch_shape=shape)
+        for j, s in enumerate(self.sources):
+            if s.name in self._recursive:
+                continue
+            m = s.evaluate(arrays.get(s.name), mask=mask[..., j], state=state)
+            v = mask_values(self._check_mass(s, m, shape, "evaluate()"), mask[..., j])
+            own[s.name] = v
+            vals[f"discount:{s.name}"] = self._discounted(s.name, v)
+        if initial is not None:
+            if not isinstance(initial, Mass) or initial.frame != self.frame or initial.batch_shape != lead:
+                raise ValueError(f"The 'initial' parameter of Fusion.run must be a Mass on {self.frame!r} with "
+                                 f"batch shape {lead}. Got {initial!r}.")
+        # nodes that do not depend on a recursive source run in batch
+        downstream: set[str] = set()
+        for r in self._recursive:
+            downstream |= nx.descendants(self._graph, r) | {r}
+        for node in self._order:
+            if node not in downstream:
+                vals[node] = self._combine(node, vals)
+        if not self._recursive:
+            fused = vals[self._output]
+        elif self._fast_recursion():
+            fused = self._run_fast(vals, mask, initial)
+            r = self._recursive[0]
+            prev = np.concatenate([_vacuous_values(lead + (1,), size) if initial is None
+                                   else np.asarray(initial.values)[..., None, :], fused[..., :-1, :]], axis=-2)
+            own[r] = mask_values(prev, mask[..., self._names.index(r)])
+            vals[f"discount:{r}"] = own[r]
+        else:
+            fused = self._run_loop(vals, own, mask, L, int(offset), lead, T, initial)
+        conflict = self._conflict([vals[f"discount:{s}"] for s in self._names])
+        decision = _decide(self.frame, fused, self.decision)
+        return Trace(self.frame, self._names, _wrap(self.frame, fused), conflict,
+                     {s: _wrap(self.frame, own[s]) for s in self._names}, ~mask, decision,
+                     self.conflict_threshold, self.decision, L)
+
+    def _run_fast(self, vals: dict[str, np.ndarray], mask: np.ndarray, initial: Mass | None) -> np.ndarray:
+        """Undiscounted recursion into a Dempster output: cumulative log-commonalities."""
+        r = self._recursive[0]
+        j = self._names.index(r)
+        others = self._inputs(self._output)
+        others.remove(r)
+        keys = [f"discount:{o}" if o in self._names else o for o in others]
+        q = None
+        for k in keys:
+            qk = _fmt.zeta_sup(vals[k])
+            q = qk if q is None else q * qk
+        shape = mask.shape[:-1]
+        size = self.frame.size
+        if q is None:  # only the recursion feeds the output: everything stays vacuous
+            q = np.ones(shape + (size,))
+        q = q[..., 1:]  # non-empty subsets only: Dempster's normalisation rescales them together
+        if initial is not None:  # the mass before frame 0 enters unless the recursion is dropped there
+            q = q.copy()
+            q_init = _fmt.zeta_sup(np.asarray(initial.values))[..., 1:]
+            q[..., 0, :] *= np.where(mask[..., 0, j][..., None], 1.0, q_init)
+        zero = q <= 0.0
+        with np.errstate(divide="ignore"):
+            logq = np.where(zero, 0.0, np.log(np.where(zero, 1.0, q)))
+        T = shape[-1]
+        reset = mask[..., j].copy()
+        if initial is None:
+            reset[..., 0] = True
+        idx = np.where(reset, np.arange(T), 0)
+        start = np.maximum.accumulate(idx, axis=-1)  # first frame of the current recursion window
+        S = np.concatenate([np.zeros(shape[:-1] + (1, size - 1)), np.cumsum(logq, axis=-2)], axis=-2)
+        Z = np.concatenate([np.zeros(shape[:-1] + (1, size - 1), dtype=np.int64),
+                            np.cumsum(zero, axis=-2, dtype=np.int64)], axis=-2)
+        sel = start[..., None]
+        W = S[..., 1:, :] - np.take_along_axis(S, np.broadcast_to(sel, S[..., 1:, :].shape), axis=-2)
+        ZW = Z[..., 1:, :] - np.take_along_axis(Z, np.broadcast_to(sel, Z[..., 1:, :].shape), axis=-2)
+        W[ZW > 0] = -np.inf
+        mx = W.max(axis=-1, keepdims=True)
+        dead = ~np.isfinite(mx[..., 0])
+        if np.any(dead):
+            pos = [tuple(int(i) for i in p) for p in np.argwhere(dead)]
+            raise TotalConflictError(
+                f"Fusion: total conflict (K = 1) between {', '.join(self._inputs(self._output))} at "
+                f"(*lead, t) = {', '.join(map(str, pos[:10]))}{' ...' if len(pos) > 10 else ''}: Dempster's "
+                "rule is undefined there.", positions=pos, sources=self._inputs(self._output))
+        Q = np.empty(shape + (size,))
+        Q[..., 0] = 0.0
+        np.exp(W - mx, out=Q[..., 1:])
+        m = _fmt.mobius_sup(Q)
+        m[..., 0] = 0.0
+        np.maximum(m, 0.0, out=m)
+        m /= m.sum(axis=-1, keepdims=True)
+        return m
+
+    def _run_loop(self, vals: dict[str, np.ndarray], own: dict[str, np.ndarray], mask: np.ndarray,
+                  L: np.ndarray | None, offset: int, lead: tuple[int, ...], T: int,
+                  initial: Mass | None) -> np.ndarray:
+        """Any recursion: frame by frame, vectorised over the lead batch."""
+        size = self.frame.size
+        rec = [(self._names.index(r), self._graph.nodes[r]["source"]) for r in self._recursive]
+        for _, s in rec:
+            s.reset(lead)
+            own[s.name] = np.empty(lead + (T, size))
+            vals[f"discount:{s.name}"] = np.empty(lead + (T, size))
+        down = [n for n in self._order if n not in vals]
+        for n in down:
+            vals[n] = np.empty(lead + (T, size))
+        prev = initial
+        for t in range(T):
+            state = FusionState(t=offset + t, lengths=L, previous=prev, offset=offset, batch_shape=lead)
+            for j, s in rec:
+                m = s.step(None, dropped=mask[..., t, j], state=state)
+                v = mask_values(self._check_mass(s, m, lead, "step()"), mask[..., t, j])
+                own[s.name][..., t, :] = v
+                vals[f"discount:{s.name}"][..., t, :] = self._discounted(s.name, v)
+            frame_vals = {k: a[..., t, :] for k, a in vals.items()}
+            for n in down:
+                frame_vals[n] = self._combine(n, frame_vals)
+                vals[n][..., t, :] = frame_vals[n]
+            prev = _wrap(self.frame, np.array(frame_vals[self._output]))
+        return vals[self._output]
+
+    # -- streaming -----------------------------------------------------------------
+    def reset(self, lead: tuple[int, ...] = (), lengths: Any = None, *, offset: int = 0,
+              initial: Mass | None = None) -> None:
+        """Start a stream: reset every source; the next :meth:`step` is frame ``offset``.
+
+        Parameters
+        ----------
+        lead : tuple of int
+            Lead batch shape of the frames to come.
+        lengths : array of int, shape ``lead``, optional
+            Segment lengths (frames at or past them are dropped for all sources).
+        offset : int
+            Index of the next frame.
+        initial : Mass, optional
+            The fused mass before the next frame (batch ``lead``).
+
+        Raises
+        ------
+        ValueError
+            If a source cannot stream (it names the source).
+        """
+        not_streaming = [s.name for s in self.sources if not getattr(s, "streaming", False)]
+        if not_streaming:
+            raise ValueError(f"Fusion.reset: the sources {not_streaming!r} are not streaming (streaming=False); "
+                             "use Fusion.run for them.")
+        lead = tuple(int(x) for x in lead)
+        for s in self.sources:
+            s.reset(lead)
+        self._stream = {"lead": lead, "t": int(offset), "previous": initial,
+                        "lengths": None if lengths is None else self._lengths(lengths, lead, 0)}
+
+    def step(self, inputs: Mapping[str, Any] | None = None, dropped: Any = None) -> FrameResult:
+        """Fuse one frame.
+
+        Parameters
+        ----------
+        inputs : mapping of str to array
+            ``inputs[name]`` of shape ``(*lead, C)`` for every source that takes input.
+        dropped : bool array ``(n_sources,)`` or ``lead + (n_sources,)``, or mapping name -> bool, optional
+            True = that source is missing at this frame.
+
+        Returns
+        -------
+        FrameResult
+        """
+        if self._stream is None:
+            raise RuntimeError("Fusion.step: call Fusion.reset(lead, lengths) first to start a stream.")
+        st = self._stream
+        lead, t, L = st["lead"], st["t"], st["lengths"]
+        inputs = {} if inputs is None else inputs
+        d = dropout_mask(None if dropped is None else (
+            {k: np.asarray(v)[..., None] for k, v in dropped.items()} if isinstance(dropped, Mapping)
+            else np.asarray(dropped)[..., None, :]), 1, self._names, lead)[..., 0, :]
+        if L is not None:
+            d = d | (t >= L)[..., None]
+        state = FusionState(t=t, lengths=L, previous=st["previous"], offset=0, batch_shape=lead)
+        own: dict[str, np.ndarray] = {}
+        vals: dict[str, np.ndarray] = {}
+        for j, s in enumerate(self.sources):
+            x = None
+            if getattr(s, "needs_input", True):
+                if s.name not in inputs:
+                    raise ValueError(f"Fusion.step: the source {s.name!r} needs an input x_t of shape (*lead, C).")
+                x = np.asarray(inputs[s.name])
+            m = s.step(x, dropped=d[..., j], state=state)
+            v = mask_values(self._check_mass(s, m, lead, "step()"), d[..., j])
+            own[s.name] = v
+            vals[f"discount:{s.name}"] = self._discounted(s.name, v)
+        for n in self._order:
+            vals[n] = self._combine(n, vals)
+        fused = _wrap(self.frame, vals[self._output])
+        conflict = self._conflict([vals[f"discount:{s}"] for s in self._names])
+        st["previous"] = fused
+        st["t"] = t + 1
+        return FrameResult(t, fused, conflict, {s: _wrap(self.frame, own[s]) for s in self._names}, ~d,
+                           _decide(self.frame, fused.values, self.decision), conflict > self.conflict_threshold)
+
+    def run_streaming(self, inputs: Mapping[str, Any], dropout: Any = None, lengths: Any = None, *,
+                      n_frames: int | None = None, offset: int = 0, initial: Mass | None = None,
+                      seed: int | None = None) -> Trace:
+        """:meth:`run`, computed by :meth:`reset` and one :meth:`step` per frame (same arguments)."""
+        lead, T, arrays = self._shape(inputs, n_frames, lengths)
+        mask = dropout_mask(dropout, T, self._names, lead, seed=seed)
+        self.reset(lead, lengths, offset=offset, initial=initial)
+        results = []
+        for t in range(T):
+            x_t = {}
+            for s in self.sources:
+                if s.name in arrays:
+                    k = int(getattr(s, "event_ndim", 1))
+                    x = arrays[s.name]
+                    x_t[s.name] = x[(Ellipsis, t) + (slice(None),) * k]
+            results.append(self.step(x_t, dropped=mask[..., t, :]))
+        L = None if lengths is None else self._lengths(lengths, lead, T)
+        return Trace.from_frames(results, self.frame, self._names, self.conflict_threshold, self.decision, L)
