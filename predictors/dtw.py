@@ -248,6 +248,175 @@ def _step_kernel(rows, counts, frames, keep, tT, t_off, t_len, window, open_end,
         counts[b] = i + 1
 
 
+# Lanes. Along a row the recurrence is a chain of dependent min-and-add steps,
+# so one programme at a time runs at the latency of that chain. Here _W
+# programmes that share their row sequence run side by side, column j of
+# programme l at index j * _W + l: the frame costs and the up/diagonal minimum
+# are long unit-stride loops (SIMD), and the left-neighbour chain has _W
+# independent strands. Each lane does the operations of _advance_row in the
+# same order (cost summed in channel order; c + min(x, y, z) computed as
+# min(c + min(x, y), c + z), which rounds identically because rounding is
+# monotone), so every result is bit-for-bit the scalar one.
+_W = 16
+
+
+@_jit
+def _lane_block(a, bp, m_pad, window, open_end, cost, tmp, prev, cur, colmin):  # pragma: no cover
+    """All rows of ``_W`` programmes with rows ``a`` ``(n, C)`` and lane-packed columns.
+
+    ``bp`` ``(C, >= m_pad * _W)`` holds the column sequences, channels first,
+    column ``j`` of lane ``l`` at ``j * _W + l``. Returns the buffer that holds
+    the last row; with ``open_end`` ``colmin`` receives the minimum of every
+    column over all rows.
+    """
+    n, n_ch = a.shape
+    inf = np.inf
+    width_all = m_pad * _W
+    if open_end:
+        for idx in range(width_all):
+            colmin[idx] = inf
+    for r in range(n):
+        lo = 0
+        hi = m_pad
+        if window >= 0:
+            lo = max(0, r - window)
+            hi = min(m_pad, r + window + 1)
+            for idx in range(width_all):
+                cur[idx] = inf
+        a0 = lo * _W
+        a1 = hi * _W
+        width = a1 - a0
+        if width > 0:
+            cs = cost[a0:a1]
+            for idx in range(width):
+                cs[idx] = 0.0
+            c = 0
+            while c + 4 <= n_ch:  # four channels per pass, still summed in channel order
+                q0 = a[r, c]
+                q1 = a[r, c + 1]
+                q2 = a[r, c + 2]
+                q3 = a[r, c + 3]
+                r0 = bp[c, a0:a1]
+                r1 = bp[c + 1, a0:a1]
+                r2 = bp[c + 2, a0:a1]
+                r3 = bp[c + 3, a0:a1]
+                for idx in range(width):
+                    s = cs[idx]
+                    s += abs(q0 - r0[idx])
+                    s += abs(q1 - r1[idx])
+                    s += abs(q2 - r2[idx])
+                    s += abs(q3 - r3[idx])
+                    cs[idx] = s
+                c += 4
+            while c < n_ch:
+                qc = a[r, c]
+                rc = bp[c, a0:a1]
+                for idx in range(width):
+                    cs[idx] += abs(qc - rc[idx])
+                c += 1
+            if r == 0:  # lo == 0 here: D(0, j) = c(0, j) + D(0, j-1)
+                for idx in range(_W):
+                    cur[idx] = cost[idx]
+                for j in range(1, hi):
+                    base = j * _W
+                    for ln in range(_W):
+                        cur[base + ln] = cost[base + ln] + cur[base - _W + ln]
+            else:
+                start = a0
+                if lo == 0:
+                    for idx in range(_W):
+                        cur[idx] = cost[idx] + prev[idx]
+                    start = _W
+                if a1 > start:
+                    k = a1 - start
+                    cc = cost[start:a1]
+                    tt = tmp[start:a1]
+                    pu = prev[start:a1]
+                    pd = prev[start - _W:a1 - _W]
+                    for idx in range(k):
+                        x = pu[idx]
+                        y = pd[idx]
+                        if y < x:
+                            x = y
+                        tt[idx] = cc[idx] + x
+                    for j in range(start // _W, hi):
+                        base = j * _W
+                        for ln in range(_W):
+                            u = tmp[base + ln]
+                            v = cost[base + ln] + cur[base - _W + ln]
+                            if v < u:
+                                u = v
+                            cur[base + ln] = u
+        if open_end:
+            for idx in range(width_all):
+                if cur[idx] < colmin[idx]:
+                    colmin[idx] = cur[idx]
+        prev, cur = cur, prev
+    return prev
+
+
+@_jit
+def _pairwise_lanes(data, offsets, lens, order, bp, m_pad, window, start, stride, out):  # pragma: no cover
+    """Upper triangle of the pairwise matrix, row ``i = start, start+stride, ...`` at a time.
+
+    Segments are sorted by length (``order``); lane group ``g`` holds sorted
+    segments ``_W g .. _W g + _W - 1`` in ``bp[g]``. Row ``i`` (sorted) is
+    compared with every lane group holding a sorted index above ``i``;
+    ``out[order[i], order[s]]`` for sorted ``i < s``.
+    """
+    n = order.shape[0]
+    width = bp.shape[2]
+    cost = np.empty(width)
+    tmp = np.empty(width)
+    b0 = np.full(width, np.inf)
+    b1 = np.full(width, np.inf)
+    colmin = np.empty(1)
+    for i in range(start, n, stride):
+        a = order[i]
+        rows = data[offsets[a]: offsets[a] + lens[a]]
+        for g in range((i + 1) // _W, bp.shape[0]):
+            last = _lane_block(rows, bp[g], m_pad[g], window, False, cost, tmp, b0, b1, colmin)
+            for ln in range(_W):
+                s = g * _W + ln
+                if s >= n:
+                    break
+                if s > i:
+                    b = order[s]
+                    out[a, b] = last[(lens[b] - 1) * _W + ln]
+
+
+@_jit
+def _prefix_lanes(tdata, t_off, t_len, bp, m_pad, counts, window, open_end, start, stride, out):  # pragma: no cover
+    """Every prefix of every query against every template; work item ``w = g * K + k``.
+
+    The programme is run transposed -- template frames as rows, the lane group
+    ``g`` of queries as columns -- so that its last row holds
+    ``DTW(query[:p], template)`` for every prefix length ``p`` (and, open end,
+    the column minima hold ``min_i DTW(query[:p], template[:i])``).
+    ``out[_W g + l, k, p - 1]`` for ``p = 1 .. counts[_W g + l]``.
+    """
+    n_t = t_len.shape[0]
+    n_q = counts.shape[0]
+    width = bp.shape[2]
+    cost = np.empty(width)
+    tmp = np.empty(width)
+    b0 = np.full(width, np.inf)
+    b1 = np.full(width, np.inf)
+    colmin = np.empty(width)
+    for w in range(start, bp.shape[0] * n_t, stride):
+        g = w // n_t
+        k = w % n_t
+        rows = tdata[t_off[k]: t_off[k] + t_len[k]]
+        last = _lane_block(rows, bp[g], m_pad[g], window, open_end, cost, tmp, b0, b1, colmin)
+        src = colmin if open_end else last
+        for ln in range(_W):
+            q = g * _W + ln
+            if q >= n_q:
+                break
+            for p in range(counts[q]):
+                out[q, k, p] = src[p * _W + ln]
+
+
 # ---------------------------------------------------------------------------
 # validation helpers
 # ---------------------------------------------------------------------------
@@ -425,18 +594,58 @@ def prefix_distances(query: Any, template: Any, *, open_end: bool = False,
     q = _sequence(query, "query", owner)
     t = _sequence(template, "template", owner, q.shape[1])
     out = _prefix_many(q[None], np.ones((1, q.shape[0]), dtype=bool), [t], bool(open_end),
-                       _window(window, owner), 1)
+                       _window(window, owner), 1, lanes=False)
     return out[0, 0]
 
 
+def _pack_lanes(padded: np.ndarray, lens: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Lane layout of ``(N, L, C)`` zero-padded sequences: ``(G, C, L * _W)`` and columns per group.
+
+    Frame ``j`` of sequence ``_W g + l`` is at ``[g, :, j * _W + l]``.
+    """
+    n, l_max, channels = padded.shape
+    groups = -(-n // _W)
+    buf = np.zeros((groups * _W, l_max, channels))
+    buf[:n] = padded
+    bp = buf.reshape(groups, _W, l_max, channels).transpose(0, 3, 2, 1)
+    bp = np.ascontiguousarray(bp.reshape(groups, channels, l_max * _W))
+    cols = np.zeros(groups * _W, dtype=np.int64)
+    cols[:n] = lens
+    return bp, cols.reshape(groups, _W).max(axis=1)
+
+
 def _prefix_many(queries: np.ndarray, keep: np.ndarray, templates: list[np.ndarray],
-                 open_end: bool, window: int, n_threads: int) -> np.ndarray:
-    _, tT, t_off, t_len = _pack(templates)
-    out = np.empty((queries.shape[0], len(templates), queries.shape[1]))
-    _run_strided(_prefix_kernel, (np.ascontiguousarray(queries), np.ascontiguousarray(keep), tT,
-                                  t_off, t_len, window, open_end),
-                 queries.shape[0], n_threads, (out,))
-    return out
+                 open_end: bool, window: int, n_threads: int, lanes: bool = True) -> np.ndarray:
+    """``(N, K, L)`` prefix distances; frames not kept are left out of the programme (NaN).
+
+    ``lanes=False`` runs the one-programme-at-a-time kernel (the streaming
+    arithmetic); both give the same bits.
+    """
+    n, l_max, _ = queries.shape
+    if not lanes:
+        _, tT, t_off, t_len = _pack(templates)
+        out = np.empty((n, len(templates), l_max))
+        _run_strided(_prefix_kernel, (np.ascontiguousarray(queries), np.ascontiguousarray(keep),
+                                      tT, t_off, t_len, window, open_end),
+                     n, n_threads, (out,))
+        return out
+    tdata, _, t_off, t_len = _pack(templates)
+    # leaving a frame out = running the programme on the kept frames only:
+    # compact each query's kept frames to the front, run, scatter back
+    counts = keep.sum(axis=1)
+    compact_mask = np.arange(l_max)[None, :] < counts[:, None]
+    compact = np.zeros(queries.shape)
+    compact[compact_mask] = queries[keep]
+    order = np.argsort(counts, kind="stable")  # similar lengths share a lane group
+    bp, m_pad = _pack_lanes(compact[order], counts[order])
+    res = np.empty((n, len(templates), l_max))
+    _run_strided(_prefix_lanes, (tdata, t_off, t_len, bp, m_pad, counts[order], window, open_end),
+                 bp.shape[0] * len(templates), n_threads, (res,))
+    unsorted = np.empty_like(res)
+    unsorted[order] = res
+    out = np.full((n, l_max, len(templates)), np.nan)
+    out[keep] = unsorted.transpose(0, 2, 1)[compact_mask]
+    return np.ascontiguousarray(out.transpose(0, 2, 1))
 
 
 def prefix_distances_many(queries: Any, lengths: Any, templates: Any, *, open_end: bool = False,
@@ -546,16 +755,16 @@ def pairwise(segments: Any, lengths: Any = None, *, window: int | None = None,
     if n < 2:
         return out
     w = _window(window, owner)
-    data, dataT, offsets, lens = _pack(seqs)
-    ii, jj = np.triu_indices(n, k=1)
-    ii = ii.astype(np.int64)
-    jj = jj.astype(np.int64)
-    vals = np.empty(ii.shape[0])
-    _run_strided(_pair_kernel, (data, dataT, offsets, lens, ii, jj), ii.shape[0],
-                 _n_jobs(n_jobs, ii.shape[0], owner), (w, vals))
-    out[ii, jj] = vals
-    out[jj, ii] = vals
-    return out
+    data, _, offsets, lens = _pack(seqs)
+    order = np.argsort(lens, kind="stable")  # similar lengths share a lane group
+    padded = np.zeros((n, int(lens.max()), data.shape[1]))
+    for rank, i in enumerate(order):
+        padded[rank, : lens[i]] = seqs[i]
+    bp, m_pad = _pack_lanes(padded, lens[order])
+    _run_strided(_pairwise_lanes, (data, offsets, lens, order.astype(np.int64), bp, m_pad, w),
+                 n, _n_jobs(n_jobs, n, owner), (out,))
+    # each pair was written once, on one side of the diagonal; the other side is 0
+    return out + out.T
 
 
 class PrefixState:

@@ -291,3 +291,44 @@ def test_jit_falls_back_without_a_cache_locator():
         assert dtw.CACHE_ENABLED is False
     finally:
         dtw.CACHE_ENABLED = was
+
+
+# -- lane kernels: many groups, ragged lengths, windows ---------------------------
+
+@pytest.mark.parametrize("window", [None, 2])
+def test_pairwise_many_lane_groups_equal_scalar_distance(window):
+    rng = np.random.default_rng(9)
+    segs = _ragged(rng, 21, 3, lo=1, hi=12)  # three lane groups, ragged
+    got = dtw.pairwise(segs, window=window, n_jobs=2)
+    want = np.array([[dtw.distance(a, b, window=window) for b in segs] for a in segs])
+    np.testing.assert_array_equal(got, want)
+
+
+@pytest.mark.parametrize("open_end", [False, True])
+@pytest.mark.parametrize("window", [None, 1])
+def test_prefix_many_lane_groups_equal_scalar_kernel(open_end, window):
+    rng = np.random.default_rng(10)
+    segs = _ragged(rng, 19, 2, lo=1, hi=10)
+    lens = np.array([len(s) for s in segs])
+    pad = np.full((19, lens.max(), 2), np.nan)
+    for i, s in enumerate(segs):
+        pad[i, : len(s)] = s
+    templates = _ragged(rng, 3, 2, lo=1, hi=8)
+    got = dtw.prefix_distances_many(pad, lens, templates, open_end=open_end, window=window)
+    for i, s in enumerate(segs):
+        for k, t in enumerate(templates):
+            np.testing.assert_array_equal(
+                got[i, k, : lens[i]], dtw.prefix_distances(s, t, open_end=open_end, window=window))
+
+
+def test_left_out_frames_equal_removed_frames():
+    rng = np.random.default_rng(11)
+    x = rng.normal(size=(12, 6, 2))
+    keep = rng.random((12, 6)) > 0.3
+    keep[:, 0] = True
+    templates = _ragged(rng, 2, 2)
+    got = dtw._prefix_many(x, keep, templates, False, -1, 2)
+    assert np.isnan(got.transpose(0, 2, 1)[~keep]).all()
+    for i in range(12):
+        want = dtw.prefix_distances_many(x[i][keep[i]][None], None, templates)[0]
+        np.testing.assert_array_equal(got[i][:, keep[i]], want)
