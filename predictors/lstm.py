@@ -722,8 +722,9 @@ class LSTMSource(EvidenceSource):
                                  f"{lead_t} (x without its channel axis). Got shape {mask.shape} "
                                  "instead.") from None
         T, C = x.shape[-2:]
-        xb = np.where(missing[..., None], 0.0, x).reshape(-1, T, C)
-        mb = missing.reshape(-1, T)
+        B = math.prod(x.shape[:-2])
+        xb = np.where(missing[..., None], 0.0, x).reshape(B, T, C)
+        mb = missing.reshape(B, T)
         n = self.n_classes
         if not mb.any():
             proba = self._forward64(xb)

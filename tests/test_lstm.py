@@ -510,3 +510,34 @@ def test_joblib_round_trip(fitted, data, tmp_path):
     back = joblib.load(tmp_path / "s.joblib")
     np.testing.assert_array_equal(back.predict_proba(X, lengths), fitted.predict_proba(X, lengths))
 
+
+
+# -- edge cases --------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("shape, batch", [((0, 5, 3), (0, 5)), ((2, 0, 3), (2, 0))])
+def test_empty_batches(fitted, shape, batch):
+    assert fitted.evaluate(np.zeros(shape)).batch_shape == batch
+
+
+def test_step_dropped_must_match_the_lead(fitted):
+    fitted.reset()
+    with pytest.raises(ValueError, match=r"'dropped' argument of LSTMSource 'toy' must broadcast to the "
+                                         r"lead shape \(\)\. Got shape \(2,\)"):
+        fitted.step(np.zeros(3), dropped=np.array([True, False]))
+
+
+def test_zero_length_segment_is_all_nan(fitted):
+    P = fitted.predict_proba(np.zeros((2, 4, 3)), np.array([0, 4]))
+    assert np.isnan(P[0]).all() and np.isfinite(P[1]).all()
+
+
+@pytest.mark.slow
+def test_benchmark_script_runs_quick(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_lstm.py"
+    out = subprocess.run([sys.executable, str(script), "--quick"], capture_output=True, text=True,
+                         check=True, timeout=300)
+    assert "streaming step, 3 sensors" in out.stdout
