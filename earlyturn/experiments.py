@@ -138,9 +138,22 @@ def _pipeline(cfg: ModelConfig, channels: Sequence[str] | None, feature_set: str
                            channels=None if channels is None else list(channels))
 
 
-def _fit_pipeline(pipe: Any, seg: Any) -> np.ndarray:
-    """Fit ``pipe`` on ``seg`` and return its features ``(N, L_max, m)``."""
-    return np.asarray(pipe.fit_transform(seg.X, seg.lengths, seg.y, list(seg.channels)))
+def _fit_pipeline(pipe: Any, seg: Any, everything: Any = None) -> np.ndarray:
+    """Fit ``pipe`` on ``seg`` and return its features ``(N, L_max, m)``.
+
+    With ``normalization="global"`` (the paper's leaking choice) the mean and
+    deviation come from ``everything`` (all segments, test subject included),
+    restricted to ``seg``'s channels.
+    """
+    kw: dict[str, Any] = {}
+    if pipe.normalization == "global":
+        if everything is None:
+            raise ExperimentError("normalization='global' needs the whole data set; "
+                                  "evaluate_configs passes it to every fold.")
+        idx = everything.channel_indices(list(seg.channels))
+        kw["global_data"] = (np.asarray(everything.X)[..., idx], np.asarray(everything.lengths))
+    return np.asarray(pipe.fit_transform(seg.X, seg.lengths, np.array(seg.y), list(seg.channels),
+                                         **kw))
 
 
 def _transform(pipe: Any, seg: Any) -> np.ndarray:
@@ -274,6 +287,8 @@ class _Model:
     def __init__(self, config: ModelConfig) -> None:
         self.config = config
         self.info_: dict[str, Any] = {}
+        #: all segments (test fold included), only read for normalization="global"
+        self.everything: Any = None
 
     def clone(self) -> _Model:
         return type(self)(self.config)
@@ -318,10 +333,10 @@ class LSTMModel(_Model):
         cfg = self.config
         self.frame_ = frame_for(train.y)
         self.pipeline_ = _pipeline(cfg, None)
-        feats = _fit_pipeline(self.pipeline_, train)
+        feats = _fit_pipeline(self.pipeline_, train, self.everything)
         self.source_ = _lstm_source(cfg, "lstm", self.frame_, cfg.seed)
-        self.source_.fit(feats, np.asarray(train.y), lengths=np.asarray(train.lengths),
-                         groups=np.asarray(train.subject))
+        self.source_.fit(feats, np.array(train.y), lengths=np.array(train.lengths),
+                         groups=np.array(train.subject))
         self.info_ = {"features": list(getattr(self.pipeline_, "selected", []) or []),
                       "epochs": _epochs(self.source_)}
         return self
@@ -351,7 +366,7 @@ class DTWModel(_Model):
         cfg = self.config
         self.frame_ = frame_for(train.y)
         self.pipeline_ = _pipeline(cfg, None)
-        feats = _fit_pipeline(self.pipeline_, train)
+        feats = _fit_pipeline(self.pipeline_, train, self.everything)
         y = np.asarray(train.y)
         keep = _stratified_sample(y, cfg.dtw.max_candidates, cfg.seed)
         self.source_ = DTWSource("dtw", self.frame_, mode=cfg.dtw.mode, window=cfg.dtw.window)
@@ -425,6 +440,9 @@ class FusionModel(_Model):
                                   f"sensors {unknown} that the segments do not have; the "
                                   f"segments' sensors are {available}.")
         counts = self._feature_counts(train, sensors)
+        # what a stream can know of the segment length: the training median
+        self.expected_length_ = float(np.median(np.asarray(train.lengths)))
+        self.frame_rate_ = float(train.frame_rate)
         self.sensors_: list[str] = []
         self.pipelines_: dict[str, Any] = {}
         self.sources_: dict[str, Any] = {}
@@ -435,10 +453,10 @@ class FusionModel(_Model):
                 continue
             seg = train.select_sensor(s)
             pipe = _pipeline(cfg, list(seg.channels), feature_set=fs)
-            feats = _fit_pipeline(pipe, seg)
+            feats = _fit_pipeline(pipe, seg, self.everything)
             src = _lstm_source(cfg, s, self.frame_, _sensor_seed(cfg.seed, i))
-            src.fit(feats, np.asarray(train.y), lengths=np.asarray(train.lengths),
-                    groups=np.asarray(train.subject))
+            src.fit(feats, np.array(train.y), lengths=np.array(train.lengths),
+                    groups=np.array(train.subject))
             self.sensors_.append(s)
             self.pipelines_[s] = pipe
             self.sources_[s] = src
@@ -457,7 +475,7 @@ class FusionModel(_Model):
         chans = [c for s in sensors for c in train.sensor_channels(s)]
         seg = train.select_channels(chans)
         pipe = _pipeline(cfg, chans)
-        _fit_pipeline(pipe, seg)
+        _fit_pipeline(pipe, seg, self.everything)
         prefix, _ = cfg.feature_set.split("_")
         out: dict[str, str | None] = {}
         for s in sensors:
@@ -561,9 +579,10 @@ class FusionModel(_Model):
             "config": self.config.to_dict(),
             "frame": list(self.frame_),
             "sensors": self.sensors_,
-            "channels": {s: list(self.pipelines_[s].channels) if getattr(
-                self.pipelines_[s], "channels", None) is not None else None
-                for s in self.sensors_},
+            "channels": {s: [str(c) for c in self.pipelines_[s].channels_in_]
+                         for s in self.sensors_},
+            "expected_length": self.expected_length_,
+            "frame_rate": self.frame_rate_,
             "features": self.info_.get("features", {}),
             **(extra or {}),
         }
@@ -601,6 +620,8 @@ def load_fusion_model(directory: str | Path) -> FusionModel:
     model.sensors_ = list(manifest["sensors"])
     model.pipelines_ = {s: FeaturePipeline.load(d / s / "pipeline.json") for s in model.sensors_}
     model.sources_ = {s: LSTMSource.load(d / s / "lstm") for s in model.sensors_}
+    model.expected_length_ = float(manifest.get("expected_length") or 40.0)
+    model.frame_rate_ = float(manifest.get("frame_rate") or 20.0)
     model.info_ = {"features": manifest.get("features", {}), "manifest": manifest}
     return model
 
@@ -701,7 +722,10 @@ def _run_task(segments: Any, task: _Task) -> dict[str, Any]:
         pass
     t0 = time.perf_counter()
     train, test = segments.subset(task.train), segments.subset(task.test)
-    model = make_model(task.config).fit(train)
+    model = make_model(task.config)
+    if task.config.normalization == "global":
+        model.everything = segments
+    model.fit(train)
     t_fit = time.perf_counter() - t0
     preds = model.predict_scenarios(test, task.taus, task.scenarios)
     if task.save_dir is not None and isinstance(model, FusionModel):
@@ -793,7 +817,13 @@ def evaluate_configs(segments: Any, configs: Sequence[ModelConfig | str],
     t0 = time.perf_counter()
     records = _run_parallel(segments, tasks, backend, n_jobs, scheduler, progress)
     wall = time.perf_counter() - t0
-    return summarize(segments, cfgs, folds, records, taus, wall_seconds=wall)
+    summary = summarize(segments, cfgs, folds, records, taus, wall_seconds=wall)
+    if len(cfgs) > 1:
+        try:
+            summary["significance"] = significance(summary, names)
+        except ValueError as exc:  # e.g. F1 undefined everywhere: reported, not fatal
+            summary["significance"] = {"error": f"{type(exc).__name__}: {exc}"}
+    return summary
 
 
 def summarize(segments: Any, configs: Sequence[ModelConfig], folds: list[Any],
@@ -958,19 +988,20 @@ def significance(summary: dict[str, Any], names: Sequence[str],
                 fold_b.append(str(row["subject"]))
                 tau_b.append(str(summary["taus"][k]))
                 extra_b.append(name.split("_", 1)[1] if factor else "")
-    blocks = {"fold": fold_b, "tau": tau_b}
-    if factor and len(set(extra_b)) > 1 and len(set(treatment)) > 1 and \
-            len(set(zip(treatment, extra_b))) > len(set(extra_b)):
-        blocks["feature_set"] = extra_b
-    response_arr = np.asarray(response, dtype=float)
-    ok = np.isfinite(response_arr)
-    if ok.sum() < response_arr.size:
-        response_arr = np.where(ok, response_arr, 0.0)
-    res = stats.block_anova(response_arr, np.asarray(treatment),
-                            {k: np.asarray(v) for k, v in blocks.items()})
-    tuk = stats.tukey_hsd(res) if hasattr(stats, "tukey_hsd") else None
-    return {"anova": _to_plain(res), "tukey": _to_plain(tuk), "levels": sorted(set(treatment)),
-            "blocks": list(blocks)}
+    data: dict[str, Any] = {"f1": np.array([np.nan if v is None else v for v in response],
+                                            dtype=float),
+                            "method": np.array(treatment), "fold": np.array(fold_b),
+                            "tau": np.array(tau_b), "feature_set": np.array(extra_b)}
+    blocks = ["fold", "tau"]
+    if factor and len(set(extra_b)) > 1 and len(set(zip(treatment, extra_b))) > len(set(extra_b)):
+        blocks.append("feature_set")  # LSTM vs DTW: the feature set is a block (paper VI-C)
+    ok = np.isfinite(data["f1"])  # F1 undefined (0/0) in a fold: that observation is left out
+    data = {k: v[ok] for k, v in data.items()}
+    res = stats.block_anova(data, response="f1", treatment="method", blocks=blocks)
+    tuk = stats.tukey_hsd(anova=res)
+    return {"anova": res.to_dict(), "tukey": tuk.to_dict(), "levels": sorted(set(treatment)),
+            "blocks": blocks, "n_left_out": int((~ok).sum()),
+            "p": float(res.p)}
 
 
 def _to_plain(obj: Any) -> Any:

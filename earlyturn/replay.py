@@ -287,27 +287,28 @@ def replay(recording: str | Path, models: str | Path, dropout: Sequence[str] | s
     times = np.asarray(_get(al, "times", "t"), dtype=np.float64)
     times = times - times[0] if times.size else times
     channels = [str(c) for c in _get(al, "channels")]
-    frame_rate = float(getattr(al, "frame_rate", 20.0))
+    frame_rate = float(getattr(al, "rate", 20.0))
     T = frames.shape[0]
     sched = parse_dropout(dropout, frame_rate=frame_rate, sensors=model.sensors_, seed=seed)
     mask = sched.mask(T, model.sensors_) if dropout else np.zeros((T, len(model.sensors_)), bool)
     present = _present(al, model.sensors_, T)
     dropped = {s: mask[:, i] | ~present[:, i] for i, s in enumerate(model.sensors_)}
+    from earlyturn.data.align import hold_fill
+
+    # the segmenter's rule: hold the last value over gaps; the fusion then drops the sensor
+    # on the frames where it delivered nothing (vacuous mass), so held values never vote
+    held = np.nan_to_num(hold_fill(frames)[0], nan=0.0)
     feats: dict[str, np.ndarray] = {}
     for s in model.sensors_:
         pipe = model.pipelines_[s]
-        chans = list(getattr(pipe, "channels", None) or [c for c in channels
-                                                          if c.startswith(s + ".")])
+        chans = [str(c) for c in pipe.channels_in_]
         missing = [c for c in chans if c not in channels]
         if missing:
             raise ReplayError(f"The recording {recording} lacks channels {missing} that the "
                               f"{s!r} model reads.")
         idx = [channels.index(c) for c in chans]
-        x = frames[:, idx].copy()
-        x[dropped[s]] = np.nan
-        x = _bridge(x)
-        feats[s] = np.asarray(pipe.transform(x[None], np.array([T])))[0]
-    win = int(window or model.info_.get("manifest", {}).get("expected_length") or 40)
+        feats[s] = np.asarray(pipe.transform(held[None][..., idx], np.array([T])))[0]
+    win = int(round(window or model.expected_length_))
     n_win = -(-T // win)
     pad = n_win * win - T
     fmask = np.stack([dropped[s] for s in model.sensors_], axis=-1)
@@ -318,7 +319,7 @@ def replay(recording: str | Path, models: str | Path, dropout: Sequence[str] | s
 
     wf = {s: windows(np.where(np.isfinite(f), f, np.nan), np.nan) for s, f in feats.items()}
     wm = windows(fmask, True)
-    fusion = model.fusion()
+    fusion = model.fusion(expected_length=win)
     n_src = len(model.sensors_) + int(model.config.context.enabled) + int(model.config.prev.enabled)
     full = np.zeros((n_win, win, n_src), dtype=bool)
     full[..., :len(model.sensors_)] = wm
@@ -339,30 +340,17 @@ def replay(recording: str | Path, models: str | Path, dropout: Sequence[str] | s
                         hypotheses=hyps)
 
 
-def _bridge(x: np.ndarray) -> np.ndarray:
-    """Partly missing frames (some channels NaN) become fully missing: the LSTM skips them."""
-    bad = ~np.isfinite(x).all(axis=1)
-    x = x.copy()
-    x[bad] = np.nan
-    return x
-
-
 def _present(al: Any, sensors: Sequence[str], T: int) -> np.ndarray:
-    for name in ("present", "mask", "dropout"):
-        m = getattr(al, name, None)
-        if m is None:
-            continue
-        m = np.asarray(m, dtype=bool)
-        al_sensors = list(getattr(al, "sensor_names", None) or getattr(al, "sensor_order", None)
-                          or [])
-        if m.ndim == 2 and m.shape[0] == T and al_sensors:
-            cols = [al_sensors.index(s) if s in al_sensors else None for s in sensors]
-            out = np.ones((T, len(sensors)), dtype=bool)
-            for i, c in enumerate(cols):
-                if c is not None:
-                    out[:, i] = m[:, c] if name == "present" else ~m[:, c]
-            return out
-    return np.ones((T, len(sensors)), dtype=bool)
+    """``(T, n_sensors)``: True where the recording has data of the sensor in the frame."""
+    out = np.ones((T, len(sensors)), dtype=bool)
+    names = list(getattr(al, "sensor_names", ()))
+    drop = getattr(al, "dropout", None)
+    if drop is not None:
+        drop = np.asarray(drop, dtype=bool)
+        for i, s in enumerate(sensors):
+            if s in names:
+                out[:, i] = ~drop[:, names.index(s)]
+    return out
 
 
 def _truth(al: Any, T: int) -> np.ndarray:

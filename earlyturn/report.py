@@ -138,6 +138,8 @@ def build_results(summary: dict[str, Any], dataset: dict[str, Any],
         doc["chance"] = summary["chance"]
     if "experiments" in summary:
         doc["experiments"] = summary["experiments"]
+    if "significance" in summary:
+        doc["significance"] = summary["significance"]
     doc["human_baseline"] = {"available": False, "note": HUMAN_BASELINE_NOTE}
     doc["run"] = {"created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
                   "wall_seconds": summary.get("wall_seconds"), **(run or {})}
@@ -274,17 +276,13 @@ def _sig_lines(sig: dict[str, Any] | None) -> list[str]:
 
 
 def _anova_text(a: dict[str, Any]) -> str:
-    for key in ("treatment", "factor"):
-        if isinstance(a.get(key), dict):
-            t = a[key]
-            return f"F = {t.get('F', t.get('f', float('nan'))):.3g}, p = {t.get('p', float('nan')):.3g}"
-    if "F" in a or "p" in a:
-        return f"F = {a.get('F', float('nan')):.3g}, p = {a.get('p', float('nan')):.3g}"
-    table = a.get("table")
-    if isinstance(table, list) and table:
-        first = table[0]
-        return f"F = {first.get('F', float('nan')):.3g}, p = {first.get('p', float('nan')):.3g}"
-    return json.dumps(a)[:300]
+    rows = a.get("rows") or []
+    t = next((r for r in rows if r.get("source") == a.get("treatment")), None)
+    if t is None or t.get("f") is None:
+        return "not available"
+    p = t["p"]
+    ptxt = f"p = {p:.3g}" if p >= 1e-3 else "p < 0.001"
+    return f"F({t['df']}, {a.get('df_error')}) = {t['f']:.3g}, {ptxt} (n = {a.get('n')})"
 
 
 def _tukey_rows(tk: Any) -> list[str]:

@@ -173,3 +173,34 @@ def test_plot_belief_marks_requests_and_dropouts(tmp_path, monkeypatch):
     assert path.read_bytes()[:8] == PNG
     assert "simulated data" in seen["title"]
     assert seen["spans"] == 2 and seen["bars"] == 1 and seen["labels"] == ["myo", "kinect"]
+
+
+def test_significance_is_the_block_anova_of_f1_and_is_reported():
+    seg, summ = fake_summary(with_dropout=False)
+    sig = X.significance(summ, ["fusion", "lstm", "dtw"])
+    assert sig["blocks"] == ["fold", "tau"]
+    assert sig["anova"]["treatment"] == "method" and 0.0 <= sig["p"] <= 1.0
+    n_obs = 3 * 3 * 10 - sig["n_left_out"]
+    assert sig["anova"]["n"] == n_obs
+    assert {(p["a"], p["b"]) for p in sig["tukey"]["pairs"]} == {
+        ("dtw", "fusion"), ("dtw", "lstm"), ("fusion", "lstm")}
+    summ["significance"] = sig
+    ds = R.dataset_info(seg, name="toy", path=None, simulated=True)
+    text = R.render_markdown(R.build_results(summ, ds))
+    assert "Block-design ANOVA (response F1; blocks: fold, tau): F(2, " in text
+    assert "| dtw − fusion |" in text
+
+
+def test_lstm_against_dtw_blocks_on_the_feature_set():
+    seg = toy_segments(subjects=("a", "b", "c"), per_class=3)
+    folds = X.check_segments(seg, X.TAUS)
+    rng = np.random.default_rng(1)
+    names = ["lstm_raw", "lstm_te_10", "dtw_raw", "dtw_te_10"]
+    cfgs = [get_config(n) for n in names]
+    records = [{"config": n, "fold": f.fold, "subject": f.test_group, "test": f.test,
+                "predictions": {"none": rng.integers(0, 2, (len(f.test), 10))}, "info": {},
+                "fit_seconds": 0.0} for n in names for f in folds]
+    summ = X.summarize(seg, cfgs, folds, records, X.TAUS)
+    sig = X.significance(summ, names, X.EXPERIMENTS["lstm_vs_dtw"]["factor"])
+    assert sig["levels"] == ["DTW", "LSTM"]
+    assert sig["blocks"] == ["fold", "tau", "feature_set"]
