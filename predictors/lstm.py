@@ -48,6 +48,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from evidence._frame import Frame
 from evidence._mass import Mass
 from evidence.exceptions import EvidenceError, NotFittedError
 from evidence.sources import EvidenceSource, FusionState
@@ -370,7 +371,7 @@ class LSTMSource(EvidenceSource):
     learned = True
     stochastic = True
 
-    def __init__(self, name: str, frame: Any, *, hidden_size: int = 32, lr: float = 1e-3,
+    def __init__(self, name: str, frame: Frame, *, hidden_size: int = 32, lr: float = 1e-3,
                  batch_size: int = 128, max_epochs: int = 200, patience: int = 10,
                  val_fraction: float = 0.2, seed: int | None = 0, threads: int | None = None,
                  device: str = "cpu", reliability: float | str | None = None,
@@ -400,11 +401,9 @@ class LSTMSource(EvidenceSource):
     def _validate_params(self) -> None:
         if not isinstance(self.name, str) or not self.name:
             raise _bad("name", "a non-empty str", self.name, TypeError)
-        try:
-            n = len(self.frame)
-        except TypeError:
-            raise _bad("frame", "an evidence.Frame", self.frame, TypeError) from None
-        if n < 2:
+        if not isinstance(self.frame, Frame):
+            raise _bad("frame", "an evidence.Frame", self.frame, TypeError)
+        if len(self.frame) < 2:
             raise _bad("frame", "a Frame of at least 2 hypotheses (one per class)", self.frame)
         for p in ("hidden_size", "batch_size", "max_epochs", "patience"):
             _check_pos_int(p, getattr(self, p))
@@ -943,8 +942,6 @@ class LSTMSource(EvidenceSource):
             params = dict(config["params"])
             fitted = config["fitted"]
             weights_path = config_path.parent / config["weights"]
-            from evidence._frame import Frame
-
             params["frame"] = Frame(params["frame"])
             if params.get("channels") is not None:
                 params["channels"] = tuple(params["channels"])
@@ -1015,8 +1012,6 @@ class LSTMSource(EvidenceSource):
         Trains for a few epochs on 24 synthetic segments (4 groups) whose
         class shows in the sign of channel 0; fast (well under a second).
         """
-        from evidence._frame import Frame
-
         X, y, lengths, groups = _toy_segments(n=24, length=8, channels=3, seed=0)
         src = cls("lstm", Frame(["a", "b"]), hidden_size=8, max_epochs=3, patience=2,
                   val_fraction=0.25, seed=0, threads=1)

@@ -541,3 +541,9 @@ def test_benchmark_script_runs_quick(tmp_path):
     out = subprocess.run([sys.executable, str(script), "--quick"], capture_output=True, text=True,
                          check=True, timeout=300)
     assert "streaming step, 3 sensors" in out.stdout
+
+
+def test_frame_must_be_a_frame():
+    with pytest.raises(TypeError, match=r"'frame' parameter of LSTMSource must be an evidence.Frame\. "
+                                        r"Got \['a', 'b'\]"):
+        LSTMSource("x", ["a", "b"])
