@@ -168,4 +168,4 @@ class TemporalRecursion(EvidenceSource):
         vals /= vals.sum(axis=1, keepdims=True)
         vals[0] = [0.0, 0.0, 0.0, 1.0]
         prev = Mass(src.frame, vals)
-        return src, {"x": None, "state": FusionState(previous=prev, batch_shape=(5,))}
+        return src, {"example_input": None, "state": FusionState(previous=prev, batch_shape=(5,))}

@@ -189,4 +189,4 @@ class TaskProgress(EvidenceSource):
     @classmethod
     def conformance_example(cls) -> tuple[EvidenceSource, dict[str, Any]]:
         """The paper's source on a 6-frame segment of true length 5 (one padded frame)."""
-        return cls(), {"x": None, "state": FusionState(lengths=np.array(5), batch_shape=(6,))}
+        return cls(), {"example_input": None, "state": FusionState(lengths=np.array(5), batch_shape=(6,))}

@@ -465,7 +465,7 @@ class FunctionSource(EvidenceSource):
         frame = Frame(["operating", "requesting"])
         rng = np.random.default_rng(0)
         logits = rng.normal(size=(6, 2))
-        return cls("function", frame, _softmax_bayesian), {"x": logits}
+        return cls("function", frame, _softmax_bayesian), {"example_input": logits}
 
 
 def _softmax_bayesian(x: np.ndarray) -> np.ndarray:
@@ -574,4 +574,4 @@ class ConstantSource(EvidenceSource):
         from evidence._frame import Frame
         frame = Frame(["operating", "requesting"])
         src = cls("constant", frame, {"requesting": 0.3, ("operating", "requesting"): 0.7})
-        return src, {"x": None, "state": FusionState(batch_shape=(5,))}
+        return src, {"example_input": None, "state": FusionState(batch_shape=(5,))}
