@@ -1010,14 +1010,17 @@ class LSTMSource(EvidenceSource):
         """A small fitted source (frame ``{a, b}``, 3 channels) and ``check_source`` kwargs.
 
         Trains for a few epochs on 24 synthetic segments (4 groups) whose
-        class shows in the sign of channel 0; fast (well under a second).
+        class shows in the sign of channel 0; fast (well under a second). The
+        kwargs carry ``fit_data`` (keyword arguments of :meth:`fit`) so that the
+        ``equal_seeds`` check can fit two seeded clones.
         """
         X, y, lengths, groups = _toy_segments(n=24, length=8, channels=3, seed=0)
         src = cls("lstm", Frame(["a", "b"]), hidden_size=8, max_epochs=3, patience=2,
                   val_fraction=0.25, seed=0, threads=1)
         src.fit(X, y, lengths=lengths, groups=groups)
         example = np.random.default_rng(1).normal(size=(2, 6, 3))
-        return src, {"example_input": example}
+        fit_data = {"X": X, "y": y, "lengths": lengths, "groups": groups}
+        return src, {"example_input": example, "fit_data": fit_data}
 
 
 def _toy_segments(n: int, length: int, channels: int, seed: int

@@ -547,3 +547,33 @@ def test_frame_must_be_a_frame():
     with pytest.raises(TypeError, match=r"'frame' parameter of LSTMSource must be an evidence.Frame\. "
                                         r"Got \['a', 'b'\]"):
         LSTMSource("x", ["a", "b"])
+
+
+# -- conformance ------------------------------------------------------------------------------------
+
+def test_conformance_kit_passes():
+    from evidence.testing import check_source
+
+    src, kwargs = LSTMSource.conformance_example()
+    result = check_source(src, **kwargs)
+    assert result.ok
+    for name in ("valid_mass", "streaming_equals_batch", "mask_gives_vacuous", "pickle_roundtrip",
+                 "equal_seeds", "clone_unfitted"):
+        assert name in result.passed, result
+
+
+def test_inference_is_repeatable_and_lead_copies_agree(fitted):
+    """The kit skips these for stochastic sources; the LSTM is stochastic in training only."""
+    x = np.random.default_rng(6).normal(size=(5, 3))
+    one = fitted.evaluate(x).values
+    np.testing.assert_array_equal(fitted.evaluate(x).values, one)
+    for lead in ((2,), (2, 3)):
+        many = fitted.evaluate(np.broadcast_to(x, lead + x.shape).copy()).values
+        np.testing.assert_allclose(many, np.broadcast_to(one, lead + one.shape), rtol=0, atol=1e-15)
+
+
+def test_registered_under_lstm_entry_point():
+    import evidence
+
+    src = evidence.load_source("lstm", name="myo", frame=FRAME, hidden_size=4)
+    assert isinstance(src, LSTMSource) and src.hidden_size == 4
