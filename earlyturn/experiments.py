@@ -50,6 +50,7 @@ from __future__ import annotations
 import json
 import os
 import time
+import zlib
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -173,8 +174,10 @@ def _padding_mask(lengths: np.ndarray, l_max: int) -> np.ndarray:
     return np.arange(l_max)[None, :] >= np.asarray(lengths)[:, None]
 
 
-def _sensor_seed(seed: int, i: int) -> int:
-    return int(seed) * 1000 + 17 * (i + 1)
+def _sensor_seed(seed: int, sensor: str) -> int:
+    """The seed of a sensor's LSTM: depends on its name, not its position, so that a fusion
+    of fewer sensors trains the very same networks (masked = left out)."""
+    return (int(seed) * 1_000_003 + zlib.crc32(sensor.encode("utf-8"))) % (2**31 - 1)
 
 
 # ---------------------------------------------------------------------------------------
@@ -447,14 +450,14 @@ class FusionModel(_Model):
         self.pipelines_: dict[str, Any] = {}
         self.sources_: dict[str, Any] = {}
         self.info_ = {"features": {}, "epochs": {}}
-        for i, s in enumerate(sensors):
+        for s in sensors:
             fs = counts[s]
             if fs is None:
                 continue
             seg = train.select_sensor(s)
             pipe = _pipeline(cfg, list(seg.channels), feature_set=fs)
             feats = _fit_pipeline(pipe, seg, self.everything)
-            src = _lstm_source(cfg, s, self.frame_, _sensor_seed(cfg.seed, i))
+            src = _lstm_source(cfg, s, self.frame_, _sensor_seed(cfg.seed, s))
             src.fit(feats, np.array(train.y), lengths=np.array(train.lengths),
                     groups=np.array(train.subject))
             self.sensors_.append(s)
