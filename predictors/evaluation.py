@@ -46,7 +46,7 @@ from scipy import stats as _sps
 
 from evidence.exceptions import EvidenceError
 from predictors.parallel import BACKENDS, run_folds
-from predictors.segments import InvalidSegmentsError, Segments
+from predictors.segments import Segments
 
 __all__ = [
     "TAUS",
@@ -69,6 +69,7 @@ __all__ = [
     "summarize",
     "mean_se",
     "NearestCentroid",
+    "CHANCE_STRATEGIES",
 ]
 
 #: The paper's fractions of a segment: 10 %, 20 %, ..., 100 %.
@@ -653,8 +654,6 @@ def validate_for_evaluation(segments: Segments | str | os.PathLike[str],
                               f"['subject', 'trial', 'y', 'instrument']; got {column!r}")
     if len(segments) == 0:
         raise EvaluationError("validate_for_evaluation: the segments are empty (N = 0)")
-    if not np.isfinite(segments.X[segments.valid]).all():  # guaranteed by Segments; cheap
-        raise InvalidSegmentsError("NaN inside a segment", key="X")
     classes = segments.classes
     if classes.size < 2:
         raise EvaluationError(f"evaluation needs at least two classes in 'y'; got only "
@@ -873,6 +872,7 @@ def summarize(folds: Sequence[FoldResult]) -> dict[str, Any]:
     return out
 
 
+#: The chance baselines every fold reports (see :func:`chance_metrics`).
 CHANCE_STRATEGIES = ("stratified", "uniform", "majority")
 
 

@@ -85,8 +85,8 @@ def test_prefix_index_laws(lengths, taus):
     assert (idx >= 0).all() and (idx <= L - 1).all()
     assert (np.diff(idx, axis=1) >= 0).all()
     seen = idx + 1  # frames seen: the least count covering τL, at least one
-    assert ((seen >= t * L - 1e-6) | (seen == 1)).all()
-    assert (seen - 1 < t * L + 1e-6).all() | (seen == 1).all()
+    assert (seen >= t * L - 1e-6).all()
+    assert ((seen - 1 < t * L + 1e-6) | (seen == 1)).all()  # the least such count
 
 
 def test_prefix_index_errors():
@@ -479,10 +479,13 @@ def test_cross_validate_learns_something_and_records_are_clean():
     assert "FoldResult(0, test_group='sub-00'" in repr(result.folds[0])
 
 
-def test_cross_validate_progress_callback():
+def test_cross_validate_progress_callback_and_bar(capsys):
     calls = []
     cross_validate(NearestCentroid, synthetic(), progress=lambda d, t: calls.append((d, t)))
     assert calls == [(1, 3), (2, 3), (3, 3)]
+    bar = cross_validate(NearestCentroid, synthetic(), progress=True)
+    assert len(bar.folds) == 3
+    assert "3 folds" in capsys.readouterr().out
 
 
 def test_cross_validate_model_errors():
