@@ -71,6 +71,11 @@ def _vacuous_values(shape: tuple[int, ...], size: int) -> np.ndarray:
     return out
 
 
+def _ordered_preds(g: nx.DiGraph, node: str) -> list[str]:
+    """Inputs of a combination node in the order they were given (edge attribute ``position``)."""
+    return sorted(g.predecessors(node), key=lambda p: g.edges[p, node].get("position", 0))
+
+
 def _decide(frame: Frame, values: np.ndarray, method: str) -> np.ndarray:
     """Index of the chosen hypothesis per batch position; -1 where the mass is vacuous."""
     m = _wrap(frame, values)
@@ -81,9 +86,8 @@ def _decide(frame: Frame, values: np.ndarray, method: str) -> np.ndarray:
     else:
         score = m.pl()[..., [1 << i for i in range(len(frame))]]
     score = np.nan_to_num(score, nan=-1.0)
-    out = np.argmax(score, axis=-1).astype(np.int64)
-    out[values[..., -1] >= 1.0] = -1
-    return out
+    out = np.asarray(np.argmax(score, axis=-1), dtype=np.int64)
+    return np.where(values[..., -1] >= 1.0, -1, out)
 
 
 # ---------------------------------------------------------------------------
@@ -513,7 +517,7 @@ class Fusion:
         elif isinstance(topology, nx.DiGraph):
             spec = {n: (a["rule"], [p if topology.nodes[p].get("kind") != "discount"
                                     else topology.nodes[p].get("source_name", p.split(":", 1)[1])
-                                    for p in topology.predecessors(n)])
+                                    for p in _ordered_preds(topology, n)])
                     for n, a in topology.nodes(data=True) if a.get("kind") == "combine"}
         elif isinstance(topology, Mapping):
             spec = {}
@@ -538,15 +542,15 @@ class Fusion:
                 raise ValueError(f"Fusion topology: node {node!r} has no inputs.")
             g.add_node(node, kind="combine", rule=r)
         for node, (r, inputs) in spec.items():
-            for inp in inputs:
+            for pos, inp in enumerate(inputs):
                 if inp in self._names:
                     if inp in fed:
                         raise ValueError(f"Fusion topology: source {inp!r} feeds both {fed[inp]!r} and {node!r}; "
                                          "each source must be fused once (evidence must be distinct).")
                     fed[inp] = node
-                    g.add_edge(f"discount:{inp}", node)
+                    g.add_edge(f"discount:{inp}", node, position=pos)
                 elif inp in spec:
-                    g.add_edge(inp, node)
+                    g.add_edge(inp, node, position=pos)
                 else:
                     raise ValueError(f"Fusion topology: node {node!r} reads {inp!r}, which is neither a source "
                                      f"({self._names!r}) nor a node ({sorted(spec)!r}).")
@@ -614,7 +618,7 @@ class Fusion:
 
     def _inputs(self, node: str) -> list[str]:
         out = []
-        for p in self._graph.predecessors(node):
+        for p in _ordered_preds(self._graph, node):
             a = self._graph.nodes[p]
             out.append(a["source_name"] if a["kind"] == "discount" else p)
         return out
@@ -695,7 +699,7 @@ class Fusion:
 
     def _combine(self, node: str, masses: dict[str, np.ndarray]) -> np.ndarray:
         from evidence._rules import combine
-        keys = list(self._graph.predecessors(node))
+        keys = _ordered_preds(self._graph, node)
         ms = [_wrap(self.frame, masses[k]) for k in keys]
         return combine(ms, rule=self._graph.nodes[node]["rule"], names=self._inputs(node)).values
 
