@@ -514,11 +514,17 @@ class LSTMSource(EvidenceSource):
         if lengths is None:
             anyfin = np.isfinite(X).any(axis=-1)
             lengths = np.where(anyfin.any(axis=1), L - np.argmax(anyfin[:, ::-1], axis=1), 0)
+            if (lengths == 0).any():
+                raise ValueError(f"The 'X' argument of LSTMSource.fit has segment(s) "
+                                 f"{np.flatnonzero(lengths == 0).tolist()[:10]} with no finite frame.")
         lengths = np.asarray(lengths)
         if lengths.shape != (N,) or not np.issubdtype(lengths.dtype, np.integer) \
                 or lengths.min() < 1 or lengths.max() > L:
+            got = (f"{lengths.dtype} of shape {lengths.shape}" if lengths.shape != (N,)
+                   or not np.issubdtype(lengths.dtype, np.integer)
+                   else f"values in {int(lengths.min())}..{int(lengths.max())}")
             raise ValueError(f"The 'lengths' argument of LSTMSource.fit must be ints in 1..{L} of "
-                             f"shape ({N},). Got {lengths!r} instead.")
+                             f"shape ({N},). Got {got} instead.")
         pad = t_idx[None, :] >= lengths[:, None]
         X = np.where(pad[..., None], np.nan, X)
         missing = _missing_frames(X, "X") | pad
@@ -546,8 +552,9 @@ class LSTMSource(EvidenceSource):
         train_idx, val_idx, val_groups = self._split(groups, rng)
         with _threads(self.threads), torch.random.fork_rng(
                 devices=[dev] if dev.type == "cuda" else []):
-            if self.seed is not None:
-                torch.manual_seed(self.seed)
+            # seed None: a fresh draw from the OS entropy behind ``rng`` (the forked global
+            # RNG is restored afterwards, so it alone would repeat the same init every time)
+            torch.manual_seed(self.seed if self.seed is not None else int(rng.integers(2**62)))
             net = _Net(self.n_features_in_, self.hidden_size, self.n_classes).to(dev)
             weights, history = self._train(net, Xc, y, counts, train_idx, val_idx, rng, dev)
         history["val_groups"] = [g.item() if hasattr(g, "item") else g for g in val_groups]

@@ -212,7 +212,7 @@ def test_no_validation_trains_max_epochs(data):
 @pytest.mark.parametrize("kwargs, match", [
     (dict(y=np.array([0, 2] * 16)), r"'y' argument of LSTMSource.fit must hold labels in 0..1"),
     (dict(y=np.zeros(5, int)), r"'y' argument of LSTMSource.fit must be integer labels of shape \(32,\)"),
-    (dict(lengths=np.full(32, 11)), r"'lengths' argument of LSTMSource.fit must be ints in 1..10"),
+    (dict(lengths=np.full(32, 11)), r"'lengths' argument of LSTMSource.fit must be ints in 1..10 of shape \(32,\)\. Got values in 11..11"),
     (dict(groups=np.zeros(3)), r"'groups' argument of LSTMSource.fit must have shape \(32,\)"),
 ])
 def test_fit_input_errors(data, kwargs, match):
@@ -577,3 +577,18 @@ def test_registered_under_lstm_entry_point():
 
     src = evidence.load_source("lstm", name="myo", frame=FRAME, hidden_size=4)
     assert isinstance(src, LSTMSource) and src.hidden_size == 4
+
+
+def test_seed_none_draws_fresh_weights(data):
+    X, y, lengths, groups = data
+    a = _src(seed=None, max_epochs=1).fit(X, y, lengths=lengths, groups=groups)
+    b = _src(seed=None, max_epochs=1).fit(X, y, lengths=lengths, groups=groups)
+    assert not np.array_equal(a._weights["head.weight"], b._weights["head.weight"])
+
+
+def test_empty_segment_without_lengths_is_named(data):
+    X, y, _, _ = data
+    bad = X.copy()
+    bad[3] = np.nan
+    with pytest.raises(ValueError, match=r"segment\(s\) \[3\] with no finite frame"):
+        _src().fit(bad, y)
