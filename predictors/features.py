@@ -1091,5 +1091,5 @@ class FeaturePipeline:
         shown = {k: v for k, v in self.get_params().items() if v != defaults.get(k)}
         args = ", ".join([repr(self.feature_set)] + [f"{k}={v!r}" for k, v in shown.items()
                                                      if k != "feature_set"])
-        fitted = f", fitted: m={len(self.selected_)}" if hasattr(self, "selected_") else ""
+        fitted = f" [fitted, m={len(self.selected_)}]" if hasattr(self, "selected_") else ""
         return f"FeaturePipeline({args}){fitted}"
