@@ -298,7 +298,8 @@ class LSTMSource(EvidenceSource):
     seed : int or None, default 0
         Seeds the weight initialisation (``torch.manual_seed`` inside a forked
         RNG, so the global torch RNG is untouched) and the shuffling and split
-        (a numpy ``Generator``). Equal seeds give equal weights on CPU.
+        (a numpy ``Generator``). Equal seeds give equal weights on CPU; None
+        draws a fresh seed from the operating system's entropy.
     threads : int or None, default None
         Torch intra-op threads inside :meth:`fit` and the batch forward pass
         (restored afterwards); None leaves torch's setting alone.
