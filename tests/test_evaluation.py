@@ -539,3 +539,37 @@ def test_nearest_centroid_prediction_is_causal(seed):
     arrays["X"][:, t + 1:][valid_after] += 100.0
     changed = model.per_frame(Segments(**arrays))
     np.testing.assert_array_equal(changed[:, : t + 1], per_frame[:, : t + 1])
+
+
+class WithScores(NearestCentroid):
+    def scores(self, test, taus):
+        x = np.nan_to_num(test.X[:, :, 0].astype(float))
+        running = np.cumsum(x, axis=1) / np.arange(1, x.shape[1] + 1)
+        return predictions_at_taus(running, test.lengths, taus)
+
+
+def test_scores_are_kept_and_pooled_weights_by_fold_size():
+    seg = synthetic(n_subjects=3)
+    seg = seg.subset(np.flatnonzero((seg.subject != "sub-02") | (np.arange(len(seg)) % 4 == 0)))
+    result = cross_validate(WithScores, seg, column="subject")
+    sizes = [len(f.y_true) for f in result.folds]
+    assert sizes[0] != sizes[2]
+    for f in result.folds:
+        assert f.scores.shape == (len(f.y_true), 10)
+        assert len(f.to_dict()["scores"]) == len(f.y_true)
+    s = result.summary()
+    pofs = np.array([f.metrics["pof"] for f in result.folds])
+    assert s["pof"]["mean"] == pytest.approx(pofs.mean())
+    assert s["pooled"]["pof"] == pytest.approx((pofs * sizes).sum() / sum(sizes))
+    assert result.f1_matrix().shape == (3, 10)
+    assert s["f1"]["mean"] == pytest.approx(np.nanmean(result.f1_matrix(), axis=0).tolist())
+
+
+class BadScores(NearestCentroid):
+    def scores(self, test, taus):
+        return np.zeros((len(test), 2))
+
+
+def test_bad_scores_shape():
+    with pytest.raises(EvaluationError, match=r"BadScores.scores \(fold 0\) must return shape"):
+        cross_validate(BadScores, synthetic())

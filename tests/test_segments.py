@@ -289,3 +289,29 @@ def test_groups_and_summary(seg):
     import json
     json.dumps(s)
     assert repr(seg).startswith("Segments(N=6, L_max=5, C=3, classes={0: 3, 1: 3}, subjects=3")
+
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@settings(max_examples=15)
+@given(st.integers(1, 6), st.integers(1, 7), st.integers(1, 4), st.integers(0, 2**31 - 1),
+       st.booleans())
+def test_round_trip_property(n, l_max, c, seed, int_subjects):
+    rng = np.random.default_rng(seed)
+    lengths = rng.integers(1, l_max + 1, n)
+    X = np.full((n, l_max, c), np.nan, dtype=np.float32)
+    for i, L in enumerate(lengths):
+        X[i, :L] = rng.normal(size=(L, c)).astype(np.float32)
+    subject = rng.integers(0, 3, n) if int_subjects else rng.choice(["ä", "b", "sub-ç"], n)
+    seg = Segments(X=X, lengths=lengths, y=rng.integers(0, 3, n), subject=subject,
+                   trial=rng.integers(0, 5, n), instrument=rng.choice(["", "needle"], n),
+                   channels=[f"ch{j}" for j in range(c)], sensors=rng.choice(["a", "b"], c),
+                   frame_rate=float(rng.uniform(1, 100)))
+    import tempfile
+    with tempfile.TemporaryDirectory() as d:
+        back = Segments.load(seg.save(f"{d}/s.npz"))
+    assert back == seg
+    assert back.subject.dtype.kind == ("i" if int_subjects else "U")
+    assert back.subset(np.arange(n)[::-1]).subset(np.arange(n)[::-1]) == seg.subset(np.arange(n))
