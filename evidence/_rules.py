@@ -137,12 +137,12 @@ def dempster_values(arrays: Sequence[np.ndarray], *, on_total_conflict: str = "r
         s = ma + mb + qo
         zero = _check_total(s, on_total_conflict, "combine(rule='dempster')", sources)
         out = np.empty(s.shape + (4,))
+        out[..., 0] = 0.0
         with np.errstate(invalid="ignore", divide="ignore"):
             inv = 1.0 / s
-        out[..., 0] = 0.0
-        np.multiply(ma, inv, out=out[..., 1])
-        np.multiply(mb, inv, out=out[..., 2])
-        np.multiply(qo, inv, out=out[..., 3])
+            np.multiply(ma, inv, out=out[..., 1])
+            np.multiply(mb, inv, out=out[..., 2])
+            np.multiply(qo, inv, out=out[..., 3])
         if np.any(zero):
             out[zero] = np.nan
         return out
@@ -432,8 +432,10 @@ def combine(masses: Mass | Sequence[Mass], *more: Mass, rule: str = "dempster",
     Notes
     -----
     ``"dempster"``, ``"conjunctive"``, ``"disjunctive"`` and ``"cautious"``
-    are commutative and associative, and the vacuous mass is neutral for the
-    conjunctive ones; ``"yager"``, ``"dubois_prade"``, ``"pcr6"`` and
+    are commutative and associative; the vacuous mass is neutral for
+    ``"dempster"``, ``"conjunctive"``, ``"yager"``, ``"dubois_prade"`` and
+    ``"pcr6"``, and for ``"cautious"`` on separable masses only (all
+    ``w(A) <= 1``, Denœux 2008); ``"yager"``, ``"dubois_prade"``, ``"pcr6"`` and
     ``"average"`` are commutative but not associative, so for more than two
     masses they apply their ``k``-ary definition to all masses at once.
 
@@ -597,8 +599,9 @@ def decombine(combined: Mass, removed: Mass, *, rule: str = "conjunctive") -> Ma
     m = _fmt.mobius_sup(q)
     scale = np.maximum(np.abs(q), 1.0)
     noise = 64.0 * np.finfo(np.float64).eps * (n + 2) * scale
-    if np.any(m < -noise - 1e-9):
-        worst = float(m.min())
+    body = m[..., 1:] if rule == "dempster" else m    # m(∅) is discarded under Dempster
+    if np.any(body < -noise[..., -body.shape[-1]:] - 1e-9):
+        worst = float(body.min())
         raise InvalidMassError(
             f"decombine: the quotient has a negative mass ({worst:.3g}), so 'removed' was not "
             "combined into 'combined' under this rule; the result would be a generalised mass "

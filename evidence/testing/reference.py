@@ -248,11 +248,22 @@ def conjunctive_weights(m: Dict, omega: Iterable[str]) -> Dict:
 
 
 def _from_weights(w: Dict, omega: frozenset[str]) -> Dict:
-    """The conjunctive combination of the (generalised) simple masses ``A^{w(A)}``."""
-    out: Dict = {omega: 1.0}
-    for a, wa in w.items():
-        out = conjunctive([out, {a: 1 - wa, omega: wa}])
-    return out
+    """The conjunctive combination of the (generalised) simple masses ``A^{w(A)}``.
+
+    ``A^{w}`` has commonality 1 on the subsets of A and ``w`` elsewhere, so the
+    combination has ``q(B) = Π_{A ⊉ B} w(A)``; ``m`` is its Möbius inverse.
+    (Multiplying commonalities avoids the huge cancelling masses that
+    combining the generalised simple masses one by one would produce.)
+    """
+    subsets = powerset(sorted(omega))
+    qq = {}
+    for b in subsets:
+        prod = 1.0
+        for a, wa in w.items():
+            if not b <= a:
+                prod *= wa
+        qq[b] = prod
+    return {a: sum((-1) ** (len(b) - len(a)) * qq[b] for b in subsets if b >= a) for a in subsets}
 
 
 def cautious(ms: Sequence[Dict], omega: Iterable[str]) -> Dict:
