@@ -372,7 +372,9 @@ class DTWModel(_Model):
         feats = _fit_pipeline(self.pipeline_, train, self.everything)
         y = np.asarray(train.y)
         keep = _stratified_sample(y, cfg.dtw.max_candidates, cfg.seed)
-        self.source_ = DTWSource("dtw", self.frame_, mode=cfg.dtw.mode, window=cfg.dtw.window)
+        # one thread per process: the folds themselves run in parallel
+        self.source_ = DTWSource("dtw", self.frame_, mode=cfg.dtw.mode, window=cfg.dtw.window,
+                                 n_jobs=max(1, cfg.lstm.threads))
         self.source_.fit(feats[keep], y[keep], lengths=np.asarray(train.lengths)[keep])
         self.info_ = {"features": list(getattr(self.pipeline_, "selected", []) or []),
                       "candidates": int(keep.size)}
@@ -380,9 +382,7 @@ class DTWModel(_Model):
 
     def predict_frames(self, test: Any, scenario: str = "none") -> np.ndarray:
         feats = _transform(self.pipeline_, test)
-        lab = np.asarray(self.source_.predict(feats, np.asarray(test.lengths)))
-        lab = np.where(np.isfinite(lab), lab, -1).astype(np.int64) if lab.dtype.kind == "f" \
-            else lab.astype(np.int64)
+        lab = np.asarray(self.source_.predict(feats, np.asarray(test.lengths)), dtype=np.int64)
         return np.where(_padding_mask(test.lengths, lab.shape[1]), -1, lab)
 
 

@@ -1,0 +1,168 @@
+"""The CLI verbs run / evaluate / reproduce / replay, through typer's CliRunner."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+import typer
+from typer.testing import CliRunner
+
+from earlyturn.commands.experiments import register
+from earlyturn.configs import load_config
+from tests.test_experiments import toy_segments
+
+DOCS = Path(__file__).resolve().parents[1] / "docs" / "cli.md"
+
+
+@pytest.fixture(scope="module")
+def app():
+    a = typer.Typer(pretty_exceptions_enable=False)
+    register(a)
+
+    @a.callback()
+    def _root() -> None:  # a group, so that verbs are named as in `earlyturn VERB`
+        pass
+
+    return a
+
+
+@pytest.fixture(scope="module")
+def runner():
+    return CliRunner()
+
+
+@pytest.fixture(scope="module")
+def segments_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp("seg") / "toy.npz"
+    toy_segments(subjects=("a", "b", "c"), per_class=4, length=12, seed=5).save(path)
+    return path
+
+
+def test_every_verb_is_registered(app, runner):
+    out = runner.invoke(app, ["--help"]).output
+    for verb in ("run", "reproduce", "evaluate", "replay"):
+        assert verb in out
+
+
+@pytest.fixture(scope="module")
+def evaluated(app, runner, segments_file, tmp_path_factory):
+    out = tmp_path_factory.mktemp("eval")
+    res = runner.invoke(app, ["evaluate", "--segments", str(segments_file), "--out", str(out),
+                              "--preset", "test", "--jobs", "1", "--recorded"])
+    assert res.exit_code == 0, res.output
+    return out, res
+
+
+def test_evaluate_writes_the_report_with_the_schema(evaluated, segments_file):
+    out, res = evaluated
+    assert f"Report: {out / 'report.md'}" in res.output
+    doc = json.loads((out / "results.json").read_text())
+    assert set(doc["configs"]) == {"fusion", "lstm", "dtw"}
+    assert doc["dataset"]["simulated"] is False and doc["dataset"]["sensors"] == ["myo", "kinect"]
+    assert doc["folds"] == ["a", "b", "c"]
+    for c in doc["configs"].values():
+        assert len(c["f1"]["mean"]) == len(c["f1"]["se"]) == 10
+        assert set(c["pof"]) == {"mean", "se"} and 0.1 <= c["pof"]["mean"] <= 1.0
+        assert len(c["folds"]) == 3
+    assert (out / "models" / "fusion" / "manifest.json").is_file()
+    assert (out / "f1_tau.png").is_file() and (out / "pof_poc.png").is_file()
+
+
+def test_evaluate_metrics_match_a_hand_computation(evaluated, segments_file):
+    out, _ = evaluated
+    doc = json.loads((out / "results.json").read_text())
+    z = np.load(out / "predictions.npz", allow_pickle=False)
+    seg = np.load(segments_file, allow_pickle=False)
+    y = seg["y"]
+    taus = z["taus"]
+    for name in ("fusion", "lstm", "dtw"):
+        pred = z[f"{name}/none"]
+        f1s, pofs, pocs = [], [], []
+        for fold in range(3):
+            te = z["fold"] == fold
+            yt, p = y[te], pred[te]
+            row = []
+            for k in range(len(taus)):
+                tp = np.sum((p[:, k] == 1) & (yt == 1))
+                fp = np.sum((p[:, k] == 1) & (yt == 0))
+                fn = np.sum((p[:, k] == 0) & (yt == 1))
+                row.append(2 * tp / (2 * tp + fp + fn) if tp + fp + fn else np.nan)
+            f1s.append(row)
+            ok = p == yt[:, None]
+            pof = np.where(ok.any(1), taus[np.argmax(ok, 1)], 1.0)
+            # PoC: first τ from which every prediction is right; 1.0 if the last is wrong
+            tail = np.flip(np.cumprod(np.flip(ok, 1), 1), 1).astype(bool)
+            poc = np.where(ok[:, -1], taus[np.argmax(tail, 1)], 1.0)
+            pofs.append(pof.mean())
+            pocs.append(poc.mean())
+        f1s = np.array(f1s, dtype=float)
+        c = doc["configs"][name]
+        np.testing.assert_allclose(np.array(c["f1"]["mean"], dtype=float),
+                                   np.nanmean(f1s, 0), atol=1e-12)
+        assert c["pof"]["mean"] == pytest.approx(np.mean(pofs))
+        assert c["poc"]["mean"] == pytest.approx(np.mean(pocs))
+        assert c["poc"]["se"] == pytest.approx(np.std(pocs, ddof=1) / np.sqrt(3))
+
+
+def test_evaluate_with_a_toml_config(app, runner, segments_file, tmp_path):
+    toml = tmp_path / "c.toml"
+    toml.write_text('[evaluation]\nconfigs = ["fusion"]\npreset = "test"\n'
+                    'taus = [0.2, 0.6, 1.0]\n[fusion]\nsources = ["kinect"]\nfeature_set = "te_2"\n'
+                    'context = { enabled = true, a = 0.3, step = 0.4 }\n'
+                    'prev = { enabled = false }\n')
+    res = runner.invoke(app, ["evaluate", "--segments", str(segments_file), "--out",
+                              str(tmp_path / "o"), "--config", str(toml), "--jobs", "1"])
+    assert res.exit_code == 0, res.output
+    doc = json.loads((tmp_path / "o" / "results.json").read_text())
+    assert doc["taus"] == [0.2, 0.6, 1.0] and list(doc["configs"]) == ["fusion"]
+    s = doc["configs"]["fusion"]["settings"]
+    assert s["sources"] == ["kinect"] and s["context"] == {"enabled": True, "a": 0.3, "step": 0.4}
+    assert s["prev"]["enabled"] is False and s["lstm"]["max_epochs"] == 2
+    assert "fusion TE_2 + context" in (tmp_path / "o" / "report.md").read_text()
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--configs", "fusoin"], "--configs option must list names among"),
+    (["--backend", "spark"], "--backend must be one of"),
+    (["--scheduler", "tcp://x:1"], "--scheduler needs --backend dask"),
+])
+def test_evaluate_bad_options_fail_clearly(app, runner, segments_file, tmp_path, args, message):
+    res = runner.invoke(app, ["evaluate", "--segments", str(segments_file), "--out",
+                              str(tmp_path), *args])
+    assert res.exit_code == 2
+    assert message in res.output
+    assert not (tmp_path / "results.json").exists()
+
+
+def test_evaluate_one_subject_fails_before_training(app, runner, tmp_path):
+    path = tmp_path / "one.npz"
+    toy_segments(subjects=("a",)).save(path)
+    res = runner.invoke(app, ["evaluate", "--segments", str(path), "--out", str(tmp_path / "o"),
+                              "--preset", "test"])
+    assert res.exit_code == 2 and "at least two groups" in res.output
+    assert not (tmp_path / "o" / "results.json").exists()
+
+
+def test_evaluate_missing_file_and_bad_toml(app, runner, tmp_path):
+    res = runner.invoke(app, ["evaluate", "--segments", str(tmp_path / "nope.npz"), "--out",
+                              str(tmp_path)])
+    assert res.exit_code == 2 and "no file at" in res.output
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[fusion]\nrules = 'dempster'\n")
+    res = runner.invoke(app, ["evaluate", "--segments", str(tmp_path / "x.npz"), "--out",
+                              str(tmp_path), "--config", str(bad)])
+    assert res.exit_code == 2 and "unknown key(s) ['rules']" in res.output
+
+
+def test_the_toml_example_of_the_docs_loads(tmp_path):
+    text = DOCS.read_text()
+    block = re.search(r"```toml\n(.*?)```", text, re.S).group(1)
+    path = tmp_path / "example.toml"
+    path.write_text(block)
+    ev = load_config(path)
+    assert [c.name for c in ev.configs] == ["fusion", "lstm", "dtw"]
+    assert ev.configs[0].context.a == 0.4 and ev.configs[0].rule == "dempster"
