@@ -307,14 +307,17 @@ class DTWSource(EvidenceSource):
                              f"{self.n_channels_}) (the training channels). Got {arr.shape} instead.")
         return arr
 
-    def _scaled(self, x: np.ndarray, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Per-step distances ``δ`` ``(B, T, K)`` of ``(B, T, C)`` and the frames kept."""
+    def _raw(self, x: np.ndarray, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Prefix distances ``(B, T, K)`` of ``(B, T, C)``, the frames kept, and their running count."""
         keep = keep & np.isfinite(x).all(axis=-1)
         d = dtw._prefix_many(x, keep, self.templates_, self.mode == "open_end",
                              dtw._window(self.window, "DTWSource"),
                              dtw._n_jobs(self.n_jobs, max(1, x.shape[0]), "DTWSource"))
-        d = d.transpose(0, 2, 1)
-        count = np.cumsum(keep, axis=1)
+        return d.transpose(0, 2, 1), keep, np.cumsum(keep, axis=1)
+
+    def _scaled(self, x: np.ndarray, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per-step distances ``δ = d / (n + m̄)`` ``(B, T, K)`` and the frames kept."""
+        d, keep, count = self._raw(x, keep)
         return d / (count + self._mean_len)[..., None], keep
 
     def prefix_distances(self, x: Any, lengths: Any = None, mask: Any = None) -> np.ndarray:
@@ -339,9 +342,7 @@ class DTWSource(EvidenceSource):
         lead, t_len = arr.shape[:-2], arr.shape[-2]
         keep = self._keep(lead, t_len, lengths, mask, "prefix_distances")
         flat = arr.reshape((-1, t_len, self.n_channels_))
-        delta, _ = self._scaled(flat, keep.reshape(-1, t_len))
-        kept = keep.reshape(-1, t_len) & np.isfinite(flat).all(axis=-1)
-        raw = delta * (np.cumsum(kept, axis=1) + self._mean_len)[..., None]
+        raw, _, _ = self._raw(flat, keep.reshape(-1, t_len))
         return raw.reshape(lead + (t_len, len(self.frame)))
 
     def _keep(self, lead: tuple[int, ...], t_len: int, lengths: Any, mask: Any,
