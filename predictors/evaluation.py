@@ -101,10 +101,11 @@ def _check_taus(taus: Sequence[float], owner: str) -> np.ndarray:
     return t
 
 
-def _check_lengths(lengths: Any, owner: str) -> np.ndarray:
+def _check_lengths(lengths: Any, owner: str, any_shape: bool = False) -> np.ndarray:
     arr = np.asarray(lengths)
-    if arr.ndim != 1 or arr.dtype.kind not in "iu":
-        raise EvaluationError(f"The 'lengths' parameter of {owner} must be a 1-D integer array; "
+    if (arr.ndim != 1 and not any_shape) or arr.dtype.kind not in "iu":
+        want = "an integer array" if any_shape else "a 1-D integer array"
+        raise EvaluationError(f"The 'lengths' parameter of {owner} must be {want}; "
                               f"got shape {arr.shape} and dtype {arr.dtype}")
     if (arr < 1).any():
         raise EvaluationError(f"The 'lengths' parameter of {owner} must be >= 1; got "
@@ -124,14 +125,14 @@ def prefix_index(lengths: Any, taus: Sequence[float] = TAUS) -> np.ndarray:
 
     Parameters
     ----------
-    lengths : array_like of int, shape (N,)
+    lengths : array_like of int, shape (N,) or any ``lead`` shape
         Segment lengths, ``>= 1``.
     taus : sequence of float, shape (n_taus,)
         Fractions in (0, 1], strictly increasing.
 
     Returns
     -------
-    ndarray of int64, shape (N, n_taus)
+    ndarray of int64, shape ``lengths.shape + (n_taus,)``
         Indices in ``0 .. L_i - 1``; the last column is ``L_i - 1`` when τ = 1.
 
     Examples
@@ -139,9 +140,9 @@ def prefix_index(lengths: Any, taus: Sequence[float] = TAUS) -> np.ndarray:
     >>> prefix_index([10, 40, 5], taus=(0.1, 0.25, 1.0)).tolist()
     [[0, 2, 9], [3, 9, 39], [0, 1, 4]]
     """
-    lengths = _check_lengths(lengths, "prefix_index")
+    lengths = _check_lengths(lengths, "prefix_index", any_shape=True)
     t = _check_taus(taus, "prefix_index")
-    seen = np.ceil(t[None, :] * lengths[:, None] - _EPS).astype(np.int64)
+    seen = np.ceil(t * lengths[..., None] - _EPS).astype(np.int64)
     return np.maximum(seen, 1) - 1
 
 

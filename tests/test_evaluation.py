@@ -89,6 +89,16 @@ def test_prefix_index_laws(lengths, taus):
     assert ((seen - 1 < t * L + 1e-6) | (seen == 1)).all()  # the least such count
 
 
+@pytest.mark.parametrize("shape", [(), (3,), (2, 3)])
+def test_prefix_index_over_batch_shapes(shape):
+    rng = np.random.default_rng(0)
+    lengths = rng.integers(1, 60, size=shape)
+    idx = prefix_index(lengths)
+    assert idx.shape == shape + (10,)
+    flat = prefix_index(np.ravel(lengths))
+    np.testing.assert_array_equal(idx.reshape(-1, 10), flat)
+
+
 def test_prefix_index_errors():
     with pytest.raises(EvaluationError, match=r"'taus' parameter of prefix_index must lie in \(0, 1\]"):
         prefix_index([10], [0.0, 0.5])
@@ -98,8 +108,10 @@ def test_prefix_index_errors():
         prefix_index([10], [])
     with pytest.raises(EvaluationError, match=r"'lengths' parameter of prefix_index must be >= 1; got 0"):
         prefix_index([10, 0])
-    with pytest.raises(EvaluationError, match="1-D integer array"):
+    with pytest.raises(EvaluationError, match="must be an integer array; got shape \\(1,\\) and dtype float64"):
         prefix_index([1.5])
+    with pytest.raises(EvaluationError, match="must be a 1-D integer array"):
+        predictions_at_taus(np.zeros((1, 2, 3)), [[1]])
 
 
 @pytest.mark.parametrize("rest", [(), (3,), (2, 3)])
