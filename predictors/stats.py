@@ -21,6 +21,13 @@ does exactly that, for any long-format table:
 - :func:`long_table` and :func:`compare_methods` turn per-fold, per-τ F1 of
   several methods into that table and run both.
 
+The paper calls the blocks random factors. In this additive design the F test
+of the treatment is the same whether the blocks are taken as fixed or random
+(with no treatment × block interaction, the treatment's expected mean square
+exceeds the error's by the treatment effect alone), so the blocks are fitted
+as fixed effects. Any treatment × block interaction (a method that is better
+early but not late, say) is pooled into the error, as in the paper's model.
+
 References
 ----------
 .. [1] R. E. Kirk, *Experimental Design: Procedures for the Behavioral
@@ -469,8 +476,8 @@ def long_table(values: Mapping[str, Any], taus: Sequence[float], response: str =
 
 
 def compare_methods(values: Mapping[str, Any], taus: Sequence[float], alpha: float = 0.05,
-                    ss_type: int = 2, extra_blocks: Mapping[str, Any] | None = None
-                    ) -> dict[str, Any]:
+                    ss_type: int = 2, extra_blocks: Mapping[str, Any] | None = None,
+                    dropna: bool = True) -> dict[str, Any]:
     """The paper's test: block ANOVA of F1 (method; fold and τ as blocks), then Tukey.
 
     Parameters
@@ -480,20 +487,35 @@ def compare_methods(values: Mapping[str, Any], taus: Sequence[float], alpha: flo
     alpha : float
     ss_type : {1, 2}
     extra_blocks : mapping or None
-        Not used by the default design; reserved for additional block columns
-        given per row of :func:`long_table`.
+        Further block columns, one value per row of :func:`long_table`
+        (e.g. the feature set when comparing LSTM with DTW over feature sets).
+    dropna : bool
+        Leave out observations whose F1 is NaN (undefined in a fold, see
+        :func:`predictors.evaluation.f1_at_taus`); otherwise they are an error.
 
     Returns
     -------
     dict
-        ``{"anova": AnovaResult, "tukey": TukeyResult, "table": long table}``.
+        ``{"anova": AnovaResult, "tukey": TukeyResult, "table": long table,
+        "n_dropped": int}``.
     """
     table = long_table(values, taus)
     blocks = ["fold", "tau"]
     if extra_blocks:
+        n_rows = table["f1"].size
         for name, col in extra_blocks.items():
-            table[name] = np.asarray(col)
+            col = np.asarray(col)
+            if col.shape != (n_rows,):
+                raise StatsInputError(f"compare_methods: extra block {name!r} must have one "
+                                      f"value per row ({n_rows},); got shape {col.shape}")
+            table[name] = col
             blocks.append(name)
+    n_dropped = 0
+    if dropna:
+        ok = np.isfinite(table["f1"])
+        n_dropped = int((~ok).sum())
+        table = {k: v[ok] for k, v in table.items()}
     anova = block_anova(table, response="f1", treatment="method", blocks=blocks,
                         ss_type=ss_type)
-    return {"anova": anova, "tukey": tukey_hsd(anova=anova, alpha=alpha), "table": table}
+    return {"anova": anova, "tukey": tukey_hsd(anova=anova, alpha=alpha), "table": table,
+            "n_dropped": n_dropped}

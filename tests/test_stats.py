@@ -205,3 +205,20 @@ def test_bad_input_errors():
         tukey_hsd(data, "y", "pressure", alpha=1.5)
     with pytest.raises(StatsInputError, match="needs 'data' or 'anova'"):
         tukey_hsd()
+
+
+def test_compare_methods_drops_undefined_f1_and_takes_extra_blocks():
+    rng = np.random.default_rng(2)
+    taus = (0.5, 1.0)
+    values = {"a": rng.normal(0.7, 0.05, (6, 2)), "b": rng.normal(0.8, 0.05, (6, 2))}
+    values["a"][2, 0] = np.nan
+    out = compare_methods(values, taus)
+    assert out["n_dropped"] == 1 and out["anova"].n == 23
+    with pytest.raises(StatsInputError, match="must be finite"):
+        compare_methods(values, taus, dropna=False)
+    values["a"][2, 0] = 0.7
+    fs = np.tile(["raw", "raw", "te", "te"] * 3, 2)
+    out = compare_methods(values, taus, extra_blocks={"feature_set": fs})
+    assert out["anova"].blocks == ("fold", "tau", "feature_set")
+    with pytest.raises(StatsInputError, match="extra block 'fs' must have one value per row"):
+        compare_methods(values, taus, extra_blocks={"fs": fs[:3]})
