@@ -64,7 +64,7 @@ def validate_values(values: np.ndarray, frame: Frame, owner: str = "Mass",
     if not finite.all():
         pos = _first_bad(~finite)
         raise InvalidMassError(
-            f"The {param!r} parameter of {owner} must be finite. Got {values[pos]!r} at index "
+            f"The {param!r} parameter of {owner} must be finite. Got {float(values[pos])!r} at index "
             f"{pos} (subset {frame.format(pos[-1])}).")
     neg = values < 0
     if neg.any():
@@ -72,7 +72,7 @@ def validate_values(values: np.ndarray, frame: Frame, owner: str = "Mass",
         if worst < -NEG_TOL:
             pos = _first_bad(values == worst)
             raise InvalidMassError(
-                f"The {param!r} parameter of {owner} must be non-negative. Got {worst!r} at index "
+                f"The {param!r} parameter of {owner} must be non-negative. Got {float(worst)!r} at index "
                 f"{pos} (subset {frame.format(pos[-1])}).")
         values[neg] = 0.0
     sums = values.sum(axis=-1)
@@ -86,15 +86,21 @@ def validate_values(values: np.ndarray, frame: Frame, owner: str = "Mass",
     return values
 
 
-def _snap(m: np.ndarray, scale: np.ndarray | float, n: int, extra: int = 0) -> np.ndarray:
+def _snap(m: np.ndarray, scale: np.ndarray | float, n: int, extra: int = 0,
+          clip: bool = True) -> np.ndarray:
     """Zero the entries of ``m`` that are within transform round-off of 0 (in place).
 
     A Möbius inversion computes ``m(A)`` as an alternating sum of values no
-    larger than ``scale(A)``; entries below ``64·eps·(n+extra)·scale`` (or
-    negative) are rounding noise, not evidence.
+    larger than ``scale(A)``; entries within ``64·eps·(n+extra+1)·scale`` of
+    0, either side, are rounding noise, not evidence. With ``clip`` (results
+    of rules, which are masses by construction) any remaining negative value
+    is set to 0 too; without it (user-supplied functions) larger negative
+    values are left for validation to report.
     """
     tol = 64.0 * _EPS * (n + extra + 1)
-    m[m <= tol * scale] = 0.0
+    m[np.abs(m) <= tol * scale] = 0.0
+    if clip:
+        np.maximum(m, 0.0, out=m)
     return m
 
 
@@ -478,7 +484,7 @@ class Mass:
         b[..., 0] = 0.0
         m = _fmt.mobius_sub(b)
         m[..., 0] = 1.0 - b[..., frame.full]
-        m = _snap(m, 1.0, len(frame))
+        m = _snap(m, 1.0, len(frame), clip=False)
         return cls._wrap(frame, validate_values(m, frame, "Mass.from_bel", "bel"))
 
     @classmethod
@@ -491,14 +497,14 @@ class Mass:
         if np.any(np.abs(p[..., 0]) > SUM_TOL):
             raise InvalidMassError(f"Mass.from_pl: pl(∅) must be 0. Got {p[..., 0]!r}.")
         b = 1.0 - p[..., ::-1]           # index full - A is the complement of A
-        m = _snap(_fmt.mobius_sub(b), 1.0, len(frame))
+        m = _snap(_fmt.mobius_sub(b), 1.0, len(frame), clip=False)
         return cls._wrap(frame, validate_values(m, frame, "Mass.from_pl", "pl"))
 
     @classmethod
     def from_q(cls, frame: Frame, q: Any) -> Mass:
         """The mass whose commonality function is ``q`` (every subset, ``q(∅) = 1``)."""
         qq = _function_array(frame, q, "q", "Mass.from_q")
-        m = _snap(_fmt.mobius_sup(qq), qq, len(frame))
+        m = _snap(_fmt.mobius_sup(qq), np.abs(qq), len(frame), clip=False)
         return cls._wrap(frame, validate_values(m, frame, "Mass.from_q", "q"))
 
     @staticmethod
