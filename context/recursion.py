@@ -132,10 +132,10 @@ class TemporalRecursion(EvidenceSource):
         owner = f"TemporalRecursion {self.name!r}"
         if state is None:
             raise ValueError(f"{owner} needs a FusionState with previous (or batch_shape). Got None.")
-        if state.previous is not None:
-            shape = tuple(state.previous.batch_shape)
-        elif state.batch_shape is not None:
+        if state.batch_shape is not None:
             shape = tuple(state.batch_shape)
+        elif state.previous is not None:
+            shape = tuple(state.previous.batch_shape)
         else:
             raise ValueError(f"{owner} needs state.previous or state.batch_shape. Got {state!r}.")
         return self._transform(state.previous, shape, mask, owner)
@@ -149,10 +149,10 @@ class TemporalRecursion(EvidenceSource):
         """The previous fused mass of batch ``lead`` (vacuous when there is none)."""
         owner = f"TemporalRecursion {self.name!r}.step"
         prev = None if state is None else state.previous
-        if prev is not None:
-            shape = tuple(prev.batch_shape)
-        elif state is not None and state.batch_shape is not None:
+        if state is not None and state.batch_shape is not None:
             shape = tuple(state.batch_shape)
+        elif prev is not None:
+            shape = tuple(prev.batch_shape)
         else:
             shape = getattr(self, "_lead", ())
         return self._transform(prev, shape, dropped, owner)

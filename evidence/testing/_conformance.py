@@ -14,8 +14,8 @@ check                       what it asserts
                             with batch shape ``(*lead, T)``
 ``input_not_modified``      the input array is neither written nor required writable
 ``repeatable``              two calls give the same output (no hidden state)
-``lead_batch``              a lead batch ``(2,)`` and ``(2, 3)`` of copies gives
-                            the unbatched result at every position
+``lead_batch``              a lead batch ``(2,)`` and ``(2, 3)`` of time-rolled
+                            copies gives, at every position, that copy's own result
 ``streaming_equals_batch``  ``reset`` + ``step`` frame by frame equals ``evaluate``
 ``mask_gives_vacuous``      masked frames (and ``step(dropped=True)``) are vacuous
 ``pickle_roundtrip``        a pickled copy gives the same output
@@ -317,21 +317,40 @@ def check_source(source: Any, example_input: Any = None, *, state: FusionState |
 
     # 5. lead batch -----------------------------------------------------------------------
     def c_lead() -> tuple[str, str]:
+        from evidence._mass import Mass
         if (r := need_base()) is not None:
             return r
         if getattr(source, "stochastic", False):
             return SKIPPED, "the source is stochastic: batch positions need not repeat each other"
+        base_lead = base.ndim - 1
         for lead in ((2,), (2, 3)):
-            a = None if arr is None else np.broadcast_to(arr, lead + arr.shape).copy()
+            # position k holds the example rolled by k frames, so that a source that reads
+            # the wrong position (or only the first) is caught
+            n = int(np.prod(lead))
+            xs, prevs = [], []
+            for k in range(n):
+                xs.append(None if arr is None else np.roll(arr, k, axis=base_lead))
+                p = None if state is None or state.previous is None else state.previous
+                prevs.append(None if p is None else Mass(p.frame, np.roll(p.values, k, axis=base_lead)))
+            a = None if arr is None else np.stack(xs).reshape(lead + arr.shape)
             st = _lead_state(state, lead)
+            if st is not None and st.previous is not None:
+                pv = np.stack([q.values for q in prevs]).reshape(lead + tuple(state.previous.values.shape))
+                st = FusionState(t=st.t, lengths=st.lengths, previous=Mass(source.frame, pv),
+                                 offset=st.offset, batch_shape=st.batch_shape)
             out = evaluate(fresh(), a, st)
             want = lead + tuple(base.batch_shape)
             if out.batch_shape != want:
                 return FAILED, f"lead {lead}: batch shape {out.batch_shape}, expected {want}"
-            for idx in np.ndindex(*lead):
-                ok, why = _values_equal(out[idx], base, rtol, atol)
+            for k, idx in enumerate(np.ndindex(*lead)):
+                sk = state if prevs[k] is None else FusionState(
+                    t=state.t, lengths=state.lengths, previous=prevs[k], offset=state.offset,
+                    batch_shape=state.batch_shape)
+                ref = base if k == 0 else evaluate(fresh(), xs[k], sk)
+                ok, why = _values_equal(out[idx], ref, rtol, atol)
                 if not ok:
-                    return FAILED, f"lead {lead}, position {idx} differs from the unbatched output: {why}"
+                    return FAILED, (f"lead {lead}, position {idx} differs from evaluating its own input "
+                                    f"unbatched: {why}")
         return PASSED, ""
     run("lead_batch", c_lead)
 
