@@ -458,6 +458,13 @@ class Segments:
 
     __hash__ = None  # type: ignore[assignment]  # holds arrays; equality is by value
 
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        # Unpickled arrays come back writeable: restore the read-only promise.
+        for key, value in state.items():
+            if isinstance(value, np.ndarray) and value.flags.writeable:
+                value.setflags(write=False)
+            object.__setattr__(self, key, value)
+
     # -- files ----------------------------------------------------------------------------
     def save(self, path: str | os.PathLike[str], compress: bool = True) -> Path:
         """Write the segments to ``path`` as ``.npz``, atomically.

@@ -98,8 +98,11 @@ def test_equality_detects_differences(seg):
     assert Segments(**make_arrays()) == seg
 
 
-def test_pickle_round_trip(seg):
-    assert pickle.loads(pickle.dumps(seg)) == seg
+def test_pickle_round_trip_stays_read_only(seg):
+    back = pickle.loads(pickle.dumps(seg))
+    assert back == seg
+    with pytest.raises(ValueError, match="read-only"):
+        back.X[0, 0, 0] = 1.0
 
 
 # -- bad input ---------------------------------------------------------------------
