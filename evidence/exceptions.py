@@ -14,6 +14,12 @@ working for callers who do not know this module::
     ├── PluginValidationError(TypeError)    a source that does not meet the interface
     └── SourceNotFoundError(LookupError)    no registered source of that name
 
+Raised outside this package, on the same base (so one ``except EvidenceError``
+catches every earlyturn error): ``predictors.segments.InvalidSegmentsError``
+(malformed segments arrays or file), ``predictors.evaluation.EvaluationError``
+(data or model output that cannot be evaluated) and
+``predictors.stats.StatsInputError`` (tables the ANOVA or Tukey cannot run on).
+
 The conflict K and the weight of conflict ``-log(1 - K)`` are two different
 quantities with two different names (:func:`evidence.conflict` and
 :func:`evidence.weight_of_conflict`); nothing here calls the latter "conflict".
