@@ -242,7 +242,8 @@ class ReplayResult:
 
 
 def _aligned(recording: str | Path) -> Any:
-    from earlyturn.data import align, read_recording
+    from earlyturn.data.align import align
+    from earlyturn.data.recordings import read_recording
 
     return align(read_recording(recording))
 
@@ -382,6 +383,6 @@ def find_recording(dataset: str | Path, subject: Any) -> Path | None:
     """The first recording (``*.xdf``) of ``subject`` in a dataset directory, if any."""
     root = Path(dataset)
     s = str(subject)
-    cands = sorted(root.glob(f"sub-{s}/**/*.xdf")) or sorted(root.glob(f"sub-*{s}/**/*.xdf")) \
-        or sorted(p for p in root.glob("**/*.xdf") if s in p.as_posix())
+    folder = s if s.startswith("sub-") else f"sub-{s}"
+    cands = sorted((root / folder).glob("**/*.xdf"))
     return cands[0] if cands else None

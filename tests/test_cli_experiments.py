@@ -48,66 +48,6 @@ def test_every_verb_is_registered(app, runner):
         assert verb in out
 
 
-@pytest.fixture(scope="module")
-def evaluated(app, runner, segments_file, tmp_path_factory):
-    out = tmp_path_factory.mktemp("eval")
-    res = runner.invoke(app, ["evaluate", "--segments", str(segments_file), "--out", str(out),
-                              "--preset", "test", "--jobs", "1", "--recorded"])
-    assert res.exit_code == 0, res.output
-    return out, res
-
-
-def test_evaluate_writes_the_report_with_the_schema(evaluated, segments_file):
-    out, res = evaluated
-    assert f"Report: {out / 'report.md'}" in res.output
-    doc = json.loads((out / "results.json").read_text())
-    assert set(doc["configs"]) == {"fusion", "lstm", "dtw"}
-    assert doc["dataset"]["simulated"] is False and doc["dataset"]["sensors"] == ["myo", "kinect"]
-    assert doc["folds"] == ["a", "b", "c"]
-    for c in doc["configs"].values():
-        assert len(c["f1"]["mean"]) == len(c["f1"]["se"]) == 10
-        assert set(c["pof"]) == {"mean", "se"} and 0.1 <= c["pof"]["mean"] <= 1.0
-        assert len(c["folds"]) == 3
-    assert (out / "models" / "fusion" / "manifest.json").is_file()
-    assert (out / "f1_tau.png").is_file() and (out / "pof_poc.png").is_file()
-
-
-def test_evaluate_metrics_match_a_hand_computation(evaluated, segments_file):
-    out, _ = evaluated
-    doc = json.loads((out / "results.json").read_text())
-    z = np.load(out / "predictions.npz", allow_pickle=False)
-    seg = np.load(segments_file, allow_pickle=False)
-    y = seg["y"]
-    taus = z["taus"]
-    for name in ("fusion", "lstm", "dtw"):
-        pred = z[f"{name}/none"]
-        f1s, pofs, pocs = [], [], []
-        for fold in range(3):
-            te = z["fold"] == fold
-            yt, p = y[te], pred[te]
-            row = []
-            for k in range(len(taus)):
-                tp = np.sum((p[:, k] == 1) & (yt == 1))
-                fp = np.sum((p[:, k] == 1) & (yt == 0))
-                fn = np.sum((p[:, k] == 0) & (yt == 1))
-                row.append(2 * tp / (2 * tp + fp + fn) if tp + fp + fn else np.nan)
-            f1s.append(row)
-            ok = p == yt[:, None]
-            pof = np.where(ok.any(1), taus[np.argmax(ok, 1)], 1.0)
-            # PoC: first τ from which every prediction is right; 1.0 if the last is wrong
-            tail = np.flip(np.cumprod(np.flip(ok, 1), 1), 1).astype(bool)
-            poc = np.where(ok[:, -1], taus[np.argmax(tail, 1)], 1.0)
-            pofs.append(pof.mean())
-            pocs.append(poc.mean())
-        f1s = np.array(f1s, dtype=float)
-        c = doc["configs"][name]
-        np.testing.assert_allclose(np.array(c["f1"]["mean"], dtype=float),
-                                   np.nanmean(f1s, 0), atol=1e-12)
-        assert c["pof"]["mean"] == pytest.approx(np.mean(pofs))
-        assert c["poc"]["mean"] == pytest.approx(np.mean(pocs))
-        assert c["poc"]["se"] == pytest.approx(np.std(pocs, ddof=1) / np.sqrt(3))
-
-
 def test_evaluate_with_a_toml_config(app, runner, segments_file, tmp_path):
     toml = tmp_path / "c.toml"
     toml.write_text('[evaluation]\nconfigs = ["fusion"]\npreset = "test"\n'
@@ -166,3 +106,159 @@ def test_the_toml_example_of_the_docs_loads(tmp_path):
     ev = load_config(path)
     assert [c.name for c in ev.configs] == ["fusion", "lstm", "dtw"]
     assert ev.configs[0].context.a == 0.4 and ev.configs[0].rule == "dempster"
+
+
+# --- a small simulated dataset: evaluate end to end, and replay a recording ----------------
+
+@pytest.fixture(scope="module")
+def simulated(tmp_path_factory):
+    from earlyturn.data.segment import segment_dataset
+    from earlyturn.data.simulator import simulate
+
+    root = tmp_path_factory.mktemp("sim")
+    ds = simulate(root / "ds", subjects=3, trials=1, seed=1)
+    seg = segment_dataset(ds, root / "ds" / "segments.npz")
+    return ds, seg
+
+
+@pytest.fixture(scope="module")
+def simulated_run(app, runner, simulated, tmp_path_factory):
+    ds, seg = simulated
+    out = tmp_path_factory.mktemp("simrun")
+    res = runner.invoke(app, ["evaluate", "--segments", str(seg), "--out", str(out),
+                              "--preset", "test", "--jobs", "1"])
+    assert res.exit_code == 0, res.output
+    return out, res
+
+
+def test_evaluate_on_simulated_segments_says_simulated_data(simulated_run):
+    simulated_run, _ = simulated_run
+    doc = json.loads((simulated_run / "results.json").read_text())
+    assert doc["dataset"]["simulated"] is True  # dataset_description.json next to the file
+    assert doc["dataset"]["sensors"] == ["myo", "epoc", "kinect"]
+    assert doc["dataset"]["n_channels"] == 50 and doc["folds"] == ["sub-01", "sub-02", "sub-03"]
+    text = (simulated_run / "report.md").read_text()
+    assert text.startswith("# earlyturn report (simulated data)")
+    manifest = json.loads((simulated_run / "models" / "fusion" / "manifest.json").read_text())
+    assert manifest["sensors"] == ["myo", "epoc", "kinect"] and manifest["test_subject"] == "sub-01"
+    assert all(len(v) == 10 for v in manifest["features"].values())  # te_10 within each sensor
+
+
+def test_replay_writes_csv_and_png_with_dropout(app, runner, simulated, simulated_run, tmp_path):
+    import csv
+
+    simulated_run, _ = simulated_run
+    from earlyturn.replay import find_recording
+
+    ds, _ = simulated
+    rec = find_recording(ds, "sub-01")
+    res = runner.invoke(app, ["replay", str(rec), "--models",
+                              str(simulated_run / "models" / "fusion"), "--dropout",
+                              "myo:permanent@30", "--dropout", "epoc:intervals=5-6;kinect:bursts:rate=0.2,mean=10",
+                              "--out", str(tmp_path)])
+    assert res.exit_code == 0, res.output
+    stem = rec.name.split(".")[0]
+    with (tmp_path / f"{stem}_belief.csv").open(newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert (tmp_path / f"{stem}_belief.png").read_bytes()[:4] == b"\x89PNG"
+    assert f"{len(rows)} frames" in res.output
+    t = np.array([float(r["time"]) for r in rows])
+    myo = np.array([int(r["dropped_myo"]) for r in rows])
+    epoc = np.array([int(r["dropped_epoc"]) for r in rows])
+    assert myo[t >= 30].all()
+    assert epoc[(t >= 5) & (t < 6)].all()
+    bel = np.array([float(r["bel_requesting"]) for r in rows])
+    pl = np.array([float(r["pl_requesting"]) for r in rows])
+    k = np.array([float(r["conflict"]) for r in rows])
+    assert (bel <= pl + 1e-12).all() and ((k >= 0) & (k <= 1)).all()
+    truth = np.array([int(r["truth"]) for r in rows])
+    assert set(np.unique(truth)) <= {-1, 0, 1} and (truth == 1).any()
+
+
+def test_replay_is_causal_in_the_dropout(simulated, simulated_run):
+    from earlyturn.replay import find_recording, replay
+
+    ds, _ = simulated
+    rec = find_recording(ds, "sub-02")
+    models = simulated_run[0] / "models" / "fusion"
+    a = replay(rec, models)
+    b = replay(rec, models, dropout="myo:intervals=100-110")
+    before = a.times < 100 - 40 / 20.0  # windows of the expected length that end before 100 s
+    np.testing.assert_array_equal(a.belief["requesting"][before], b.belief["requesting"][before])
+    inside = (a.times >= 100) & (a.times < 110)
+    assert not np.allclose(a.belief["requesting"][inside], b.belief["requesting"][inside])
+    assert b.dropped["myo"][inside].all() and not a.dropped["myo"][inside].all()
+
+
+@pytest.mark.parametrize("spec, message", [
+    ("emg:permanent@3", "names sensor 'emg'"),
+    ("myo:gone", "SENSOR:permanent@T"),
+    ("myo:intervals=5-3", "0 <= A <= B"),
+    ("myo:bursts:mean=3", "rate=R,mean=M"),
+    ("myo", "SENSOR:KIND"),
+])
+def test_bad_dropout_specs_are_refused(spec, message):
+    from earlyturn.replay import ReplayError, parse_dropout
+
+    with pytest.raises(ReplayError, match=re.escape(message)):
+        parse_dropout(spec, sensors=["myo", "epoc", "kinect"])
+
+
+def test_replay_without_models_fails_clearly(app, runner, simulated, tmp_path):
+    from earlyturn.replay import find_recording
+
+    rec = find_recording(simulated[0], "sub-01")
+    res = runner.invoke(app, ["replay", str(rec), "--models", str(tmp_path)])
+    assert res.exit_code == 2 and "no manifest.json" in res.output
+
+
+def test_evaluate_writes_the_report_with_the_schema(simulated_run):
+    out, res = simulated_run
+    assert f"Report: {out / 'report.md'}" in res.output
+    doc = json.loads((out / "results.json").read_text())
+    assert set(doc["configs"]) == {"fusion", "lstm", "dtw"}
+    assert doc["taus"] == pytest.approx([0.1 * k for k in range(1, 11)])
+    for c in doc["configs"].values():
+        assert len(c["f1"]["mean"]) == len(c["f1"]["se"]) == 10
+        assert set(c["pof"]) == {"mean", "se"} and 0.1 <= c["pof"]["mean"] <= 1.0
+        assert len(c["folds"]) == 3
+    assert (out / "models" / "fusion" / "manifest.json").is_file()
+    assert (out / "f1_tau.png").is_file() and (out / "pof_poc.png").is_file()
+
+
+def test_evaluate_metrics_match_a_hand_computation(simulated_run, simulated):
+    out, _ = simulated_run
+    doc = json.loads((out / "results.json").read_text())
+    z = np.load(out / "predictions.npz", allow_pickle=False)
+    seg = np.load(simulated[1], allow_pickle=False)
+    y = seg["y"]
+    taus = z["taus"]
+    for name in ("fusion", "lstm", "dtw"):
+        pred = z[f"{name}/none"]
+        f1s, pofs, pocs = [], [], []
+        for fold in range(3):
+            te = z["fold"] == fold
+            yt, p = y[te], pred[te]
+            row = []
+            for k in range(len(taus)):
+                tp = np.sum((p[:, k] == 1) & (yt == 1))
+                fp = np.sum((p[:, k] == 1) & (yt == 0))
+                fn = np.sum((p[:, k] == 0) & (yt == 1))
+                row.append(2 * tp / (2 * tp + fp + fn) if tp + fp + fn else np.nan)
+            f1s.append(row)
+            ok = p == yt[:, None]
+            pof = np.where(ok.any(1), taus[np.argmax(ok, 1)], 1.0)
+            # PoC: first τ from which every prediction is right; 1.0 if the last is wrong
+            tail = np.flip(np.cumprod(np.flip(ok, 1), 1), 1).astype(bool)
+            poc = np.where(ok[:, -1], taus[np.argmax(tail, 1)], 1.0)
+            pofs.append(pof.mean())
+            pocs.append(poc.mean())
+        f1s = np.array(f1s, dtype=float)
+        c = doc["configs"][name]
+        np.testing.assert_allclose(np.array(c["f1"]["mean"], dtype=float),
+                                   np.nanmean(f1s, 0), atol=1e-12)
+        assert c["pof"]["mean"] == pytest.approx(np.mean(pofs))
+        assert c["poc"]["mean"] == pytest.approx(np.mean(pocs))
+        assert c["poc"]["se"] == pytest.approx(np.std(pocs, ddof=1) / np.sqrt(3))
+
+
