@@ -130,5 +130,7 @@ def decide(m: Mass, method: str = "pignistic", *, names: bool = False) -> Any:
         return idx
     frame = m.frame
     lookup = np.array([*frame.hypotheses, None], dtype=object)
-    out = lookup[np.where(idx < 0, len(frame), idx)]
-    return out.tolist() if out.ndim else out.item()
+    pick = np.where(idx < 0, len(frame), idx)
+    if pick.ndim == 0:
+        return lookup[int(pick)]
+    return lookup[pick].tolist()
