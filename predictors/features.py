@@ -194,27 +194,44 @@ def two_means(values: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     for j0 in range(0, d, _COLUMN_CHUNK):
         sl = slice(j0, min(d, j0 + _COLUMN_CHUNK))
         block = arr[:, sl]
+        cols = np.arange(block.shape[1])
         finite = np.isfinite(block)
-        n = finite.sum(axis=0)
+        all_finite = bool(finite.all())
         # NaN sort last; centring reduces cancellation in the prefix sums
-        srt = np.sort(np.where(finite, block, np.nan), axis=0)
-        with np.errstate(invalid="ignore"):
+        srt = np.sort(block if all_finite else np.where(finite, block, np.nan), axis=0)
+        if all_finite:
+            n = np.full(block.shape[1], n_obs)
+            mean = srt.mean(axis=0) if n_obs else np.zeros(block.shape[1])
+            c = srt - mean
+        else:
+            n = finite.sum(axis=0)
             mean = np.where(n > 0, np.nansum(srt, axis=0) / np.maximum(n, 1), 0.0)
-        c = np.where(np.arange(n_obs)[:, None] < n, srt - mean, 0.0)
+            c = np.nan_to_num(srt - mean, nan=0.0)
         S = np.cumsum(c, axis=0)  # S[k-1] = sum of the k smallest
-        k = np.arange(1, n_obs + 1)[:, None].astype(float)
-        total = S[-1]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            score = S ** 2 / k + (total - S) ** 2 / (n - k)
-        nxt = np.vstack([srt[1:], np.full((1, srt.shape[1]), np.nan)])
-        allowed = (k < n) & (nxt > srt)  # split between distinct values only
-        score = np.where(allowed, score, -np.inf)
-        best = np.argmax(score, axis=0)
-        ok = np.isfinite(score[best, np.arange(score.shape[1])])
+        total = S[-1] if n_obs else np.zeros(block.shape[1])
+        if n_obs < 2:
+            ok = np.zeros(block.shape[1], dtype=bool)
+            best = np.zeros(block.shape[1], dtype=np.int64)
+            s_lo = np.zeros(block.shape[1])
+        else:
+            k = np.arange(1, n_obs, dtype=float)[:, None]  # split after k values
+            Sk = S[:-1]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                score = Sk * Sk
+                score /= k
+                rest = total - Sk
+                rest *= rest
+                rest /= n - k
+                score += rest
+            # split between distinct values only (NaN compare False: also k < n)
+            allowed = srt[1:] > srt[:-1]
+            score[~allowed] = -np.inf
+            best = np.argmax(score, axis=0)
+            ok = allowed[best, cols]
+            s_lo = Sk[best, cols]
         kk = best + 1.0
-        s_lo = S[best, np.arange(S.shape[1])]
-        m_lo = s_lo / kk + mean
         with np.errstate(divide="ignore", invalid="ignore"):
+            m_lo = s_lo / kk + mean
             m_hi = (total - s_lo) / (n - kk) + mean
         one = n > 0
         lo[sl] = np.where(ok, m_lo, np.where(one, mean, np.nan))
@@ -268,17 +285,25 @@ def chi2_statistic(binary: Any, labels: Any, valid: Any = None, *, n_classes: in
         raise ValueError("The 'labels' parameter of chi2_statistic() must be integers >= 0. "
                          f"Got dtype {y.dtype} with min {y.min() if y.size else None}.")
     K = int(n_classes if n_classes is not None else (y.max() + 1 if y.size else 2))
-    v = np.ones(b.shape, dtype=bool) if valid is None else np.asarray(valid, dtype=bool)
+    v = b if valid is None else np.asarray(valid, dtype=bool)
     if one_d and v.ndim == 1:
         v = v[:, None]
     if v.shape != b.shape:
         raise ValueError(f"The 'valid' parameter of chi2_statistic() must have shape {b.shape}. "
                          f"Got shape {v.shape} instead.")
-    onehot = (y[:, None] == np.arange(K)).astype(float)  # (n, K)
-    ones = (b & v).astype(float)
-    vals = v.astype(float)
-    O1 = ones.T @ onehot                # (d, K): level 1
-    O0 = vals.T @ onehot - O1           # (d, K): level 0
+    d = b.shape[1]
+    O1 = np.empty((d, K)); Nk = np.empty((d, K))
+    for cls in range(K):  # counts per class, on booleans (no float copies)
+        rows = y == cls
+        bk = b[rows]
+        if valid is None:
+            O1[:, cls] = np.count_nonzero(bk, axis=0)
+            Nk[:, cls] = np.count_nonzero(rows)
+        else:
+            vk = v[rows]
+            O1[:, cls] = np.count_nonzero(bk & vk, axis=0)
+            Nk[:, cls] = np.count_nonzero(vk, axis=0)
+    O0 = Nk - O1                        # (d, K): level 0
     O = np.stack([O0, O1], axis=1)      # (d, 2, K)
     n = O.sum(axis=(1, 2))
     row = O.sum(axis=2, keepdims=True)
@@ -533,14 +558,19 @@ def rank_features(F: Any, lengths: Any, y: Any, names: Sequence[str], *,
     L = _as_lengths(lengths, (N,), T, owner)
     labels = _as_labels(y, N, owner)
     inside = valid_frames(L, T)
-    obs = arr[inside]                                  # (n_frames, d)
     frame_y = np.broadcast_to(labels[:, None], (N, T))[inside]
+    chi2, p, thr = _frame_stats(arr[inside], frame_y, int(labels.max()) + 1, correction)
+    return Ranking.from_arrays(names, chi2, p, thr, sensors, n_observations=int(inside.sum()))
+
+
+def _frame_stats(obs: np.ndarray, frame_y: np.ndarray, n_classes: int, correction: bool
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """2-means threshold, chi-squared and p-value of each column of ``obs`` (n_frames, d)."""
     finite = np.isfinite(obs)
     thr, _, _ = two_means(obs)
-    binary = obs > thr
-    chi2, p = chi2_statistic(binary, frame_y, finite, n_classes=int(labels.max()) + 1,
-                             correction=correction)
-    return Ranking.from_arrays(names, chi2, p, thr, sensors, n_observations=int(inside.sum()))
+    chi2, p = chi2_statistic(obs > thr, frame_y, None if finite.all() else finite,
+                             n_classes=n_classes, correction=correction)
+    return chi2, p, thr
 
 
 def _as_labels(y: Any, N: int, owner: str) -> np.ndarray:
@@ -846,11 +876,18 @@ class FeaturePipeline:
                              f"the selection data ({sel.size} segments). Got only "
                              f"{np.unique(labels[sel]).tolist()}.")
         Z = self.standardizer_.transform(S[sel], L[sel])
-        E = self._bank.transform(Z, L[sel])
         feat_names = self._bank.feature_names(used_names)
         feat_sensors = [sens[i] for i in self.used_ for _ in self._bank.filters]
-        self.ranking_ = rank_features(E, L[sel], labels[sel], feat_names,
-                                      sensors=feat_sensors, correction=self.correction)
+        # rank filter by filter: the same numbers as rank_features on the stacked
+        # bank output, without holding the C * Q interleaved features at once
+        inside = valid_frames(L[sel], T)
+        frame_y = np.broadcast_to(labels[sel][:, None], inside.shape)[inside]
+        Q, K = self._bank.n_filters, int(labels.max()) + 1
+        chi2, p, thr = (np.empty((len(self.used_), Q)) for _ in range(3))
+        for q, R in enumerate(self._bank.responses(Z, L[sel])):
+            chi2[:, q], p[:, q], thr[:, q] = _frame_stats(R[inside], frame_y, K, self.correction)
+        self.ranking_ = Ranking.from_arrays(feat_names, chi2.ravel(), p.ravel(), thr.ravel(),
+                                            feat_sensors, n_observations=int(inside.sum()))
         idx = self.ranking_.top(self._m, per_sensor=bool(self.per_sensor))
         self.feature_index_ = idx                       # into (used channel, filter) features
         thr_by_feature = np.empty(len(feat_names))

@@ -77,6 +77,7 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+from scipy import ndimage
 
 from predictors.preprocess import _as_lengths, _as_signal, valid_frames
 
@@ -283,15 +284,29 @@ class FilterBank:
 
         Notes
         -----
-        One vectorised multiply-add per kernel tap over the whole
-        ``(*lead, T, C)`` array (44 taps for the default bank); no loop over
-        segments or frames.
+        One :func:`scipy.ndimage.correlate1d` call per filter over the whole
+        edge-padded ``(*lead, T + pad, C)`` array; no loop over segments or
+        frames.
         """
         owner = "FilterBank.transform()"
         arr = _as_signal(x, owner)
         lead, T, C = arr.shape[:-2], arr.shape[-2], arr.shape[-1]
         L = _as_lengths(lengths, lead, T, owner)
-        inside = valid_frames(L, T)
+        out = np.stack(self.responses(arr, L), axis=-1)  # (*lead, T, C, Q)
+        out = out.reshape(lead + (T, C * self.n_filters))
+        return np.where(valid_frames(L, T)[..., None], out, np.nan)
+
+    def responses(self, x: Any, lengths: Any = None) -> list[np.ndarray]:
+        """The response of each filter separately: a list of ``Q`` arrays ``(*lead, T, C)``.
+
+        Same values as :meth:`transform` (which stacks them channel-major),
+        except that frames after ``lengths`` are not set to NaN. Useful when
+        the ``C * Q`` features need not be held interleaved at once.
+        """
+        owner = "FilterBank.responses()"
+        arr = _as_signal(x, owner)
+        lead, T = arr.shape[:-2], arr.shape[-2]
+        L = _as_lengths(lengths, lead, T, owner)
         # replicate the last valid frame into the padding (centred filters read it)
         idx = np.minimum(np.arange(T), L[..., None] - 1)
         filled = np.take_along_axis(arr, idx[..., None], axis=-2)
@@ -305,18 +320,17 @@ class FilterBank:
             xp = np.concatenate([np.repeat(first, H, axis=-2), filled,
                                  np.repeat(last, H, axis=-2)], axis=-2)
             base = H
-        out = np.zeros(lead + (T, C, self.n_filters))
-        for q, f in enumerate(self.filters):
+        responses = []
+        for f in self.filters:
             w = self.kernels[f]
             h = self.delays[f]
-            shift = base - h if self.causal else base  # causal: the centred response at t - h
-            acc = out[..., q]
-            for j, wk in enumerate(w):
-                if wk != 0.0:
-                    start = shift - h + j
-                    acc += wk * xp[..., start:start + T, :]
-        out = out.reshape(lead + (T, C * self.n_filters))
-        return np.where(inside[..., None], out, np.nan)
+            start = base - h if self.causal else base  # causal: the centred response at t - h
+            if h == 0:
+                responses.append(w[0] * xp[..., start:start + T, :])
+            else:  # r[i] = sum_k w[k] xp[i + k]: the centred response at padded index i
+                r = ndimage.correlate1d(xp, w, axis=-2, mode="nearest")
+                responses.append(r[..., start:start + T, :])
+        return responses
 
     # -- streaming --------------------------------------------------------------
     def reset(self, lead: tuple[int, ...] = ()) -> None:

@@ -294,7 +294,12 @@ def ewma(x: Any, alpha: float = 0.2, *, lengths: Any = None, mask: Any = None,
     present = _to_columns(inside & ~missing)
     cols = _to_columns(arr)
     T = cols.shape[0]
-    if present.all():  # the common case: nothing to move
+    if present.all():  # nothing missing, no padding
+        zi = ((1.0 - a) * cols[0])[None]
+        out = lfilter([a], [1.0, a - 1.0], cols, axis=0, zi=zi)[0]
+    elif not _to_columns(inside & missing).any():
+        # only padding after the lengths: the recursion never reads it (it is causal)
+        cols = np.where(present, cols, 0.0)
         zi = ((1.0 - a) * cols[0])[None]
         out = lfilter([a], [1.0, a - 1.0], cols, axis=0, zi=zi)[0]
     else:
