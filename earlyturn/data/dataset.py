@@ -1,0 +1,259 @@
+"""Datasets of recordings, laid out after BIDS, and the cached default dataset.
+
+::
+
+    DATASET/
+      dataset_description.json        name, sensors, channels, streams, "simulated"
+      participants.tsv                participant_id (sub-XX) and any other columns
+      sub-01/
+        sub-01_run-1_recording.xdf    one XDF file a trial (LabRecorder output)
+        sub-01_run-1_events.tsv       onset, duration, state, instrument
+        sub-01_run-1_cues.tsv         simulated data only: the ground-truth cues
+      sub-02/ ...
+
+See ``docs/data.md`` for how a lab puts its own recordings in this layout.
+:func:`default_dataset` simulates the paper's 12 x 5 dataset once and caches it
+under ``$EARLYTURN_CACHE`` (or ``~/.cache/earlyturn``), keyed by the simulator
+version and parameters; :func:`default_segments` does the same for its
+segments file.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import re
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from ._errors import DatasetError
+from .channels import CHANNELS, SENSORS, STREAM_ORDER, STREAMS, channel_sensors
+from .recordings import Recording, _atomic_write_text, events_path_for, read_recording
+
+__all__ = ["Dataset", "RecordingEntry", "open_dataset", "write_description", "write_participants",
+           "default_dataset", "default_segments", "cache_dir", "DEFAULT_SUBJECTS",
+           "DEFAULT_TRIALS", "DEFAULT_SEED"]
+
+DEFAULT_SUBJECTS = 12
+DEFAULT_TRIALS = 5
+DEFAULT_SEED = 0
+_REC = re.compile(r"^(sub-[A-Za-z0-9]+)_run-(\d+)_recording\.xdf$")
+
+
+def write_description(root: str | os.PathLike, *, name: str, simulated: bool,
+                      extra: Mapping[str, object] | None = None) -> Path:
+    """Write ``dataset_description.json`` (name, sensors, channels, streams, simulated)."""
+    root = Path(root)
+    desc = {
+        "Name": name,
+        "BIDSVersion": "1.8.0",
+        "DatasetType": "raw",
+        "simulated": bool(simulated),
+        "frame_rate": 20.0,
+        "sensors": list(SENSORS),
+        "channels": list(CHANNELS),
+        "channel_sensors": list(channel_sensors()),
+        "streams": {n: {"sensor": STREAMS[n].sensor, "type": STREAMS[n].type,
+                        "srate": STREAMS[n].srate, "labels": list(STREAMS[n].labels),
+                        "kinds": list(STREAMS[n].kinds), "units": STREAMS[n].units}
+                    for n in STREAM_ORDER},
+    }
+    desc.update(dict(extra or {}))
+    path = root / "dataset_description.json"
+    _atomic_write_text(path, json.dumps(desc, indent=2) + "\n")
+    return path
+
+
+def write_participants(path: str | os.PathLike, rows: Sequence[Mapping[str, object]]) -> Path:
+    """Write ``participants.tsv``; every row needs ``participant_id``."""
+    path = Path(path)
+    cols: list[str] = []
+    for r in rows:
+        if "participant_id" not in r:
+            raise DatasetError(path, "participant_id", f"every row needs it, got {dict(r)}")
+        cols += [c for c in r if c not in cols]
+    buf = io.StringIO()
+    buf.write("\t".join(cols) + "\n")
+    for r in rows:
+        buf.write("\t".join(str(r.get(c, "n/a")) for c in cols) + "\n")
+    _atomic_write_text(path, buf.getvalue())
+    return path
+
+
+@dataclass(frozen=True)
+class RecordingEntry:
+    """One recording of a dataset: who, which run, where."""
+
+    subject: str
+    run: int
+    path: Path
+
+    @property
+    def events_path(self) -> Path:
+        """The events table beside it."""
+        return events_path_for(self.path)
+
+
+class Dataset:
+    """A dataset directory in the documented layout.
+
+    Parameters
+    ----------
+    root : path-like
+
+    Raises
+    ------
+    DatasetError
+        No ``dataset_description.json`` (or not JSON), no ``participants.tsv``,
+        a subject folder not in ``participants.tsv``, a recording without events.
+
+    Attributes
+    ----------
+    description : dict
+    participants : list of dict
+    recordings : tuple of RecordingEntry
+        Sorted by subject and run.
+    """
+
+    def __init__(self, root: str | os.PathLike) -> None:
+        self.root = Path(root)
+        if not self.root.is_dir():
+            raise DatasetError(self.root, "directory", "not a directory")
+        dpath = self.root / "dataset_description.json"
+        try:
+            self.description = json.loads(dpath.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise DatasetError(dpath, "file", "missing; every dataset needs one") from None
+        except json.JSONDecodeError as e:
+            raise DatasetError(dpath, "file", f"not valid JSON: {e}") from None
+        if not isinstance(self.description, dict) or "Name" not in self.description:
+            raise DatasetError(dpath, "Name", "dataset_description.json must be an object "
+                               "with a 'Name'")
+        ppath = self.root / "participants.tsv"
+        try:
+            rows = list(csv.DictReader(io.StringIO(ppath.read_text(encoding="utf-8")),
+                                       delimiter="\t"))
+        except FileNotFoundError:
+            raise DatasetError(ppath, "file", "missing; every dataset needs one") from None
+        if rows and "participant_id" not in rows[0]:
+            raise DatasetError(ppath, "participant_id", f"missing column; got {list(rows[0])}")
+        self.participants = rows
+        known = {r["participant_id"] for r in rows}
+        entries = []
+        for sub in sorted(self.root.glob("sub-*")):
+            if not sub.is_dir():
+                continue
+            if sub.name not in known:
+                raise DatasetError(ppath, sub.name, "has a folder but is not in participants.tsv")
+            for f in sorted(sub.glob("*_recording.xdf")):
+                m = _REC.match(f.name)
+                if not m or m.group(1) != sub.name:
+                    raise DatasetError(f, "file name", f"expected '{sub.name}_run-N_recording.xdf'")
+                if not events_path_for(f).exists():
+                    raise DatasetError(events_path_for(f), "file", f"missing: {f.name} has no "
+                                       "events table")
+                entries.append(RecordingEntry(sub.name, int(m.group(2)), f))
+        self.recordings = tuple(sorted(entries, key=lambda e: (e.subject, e.run)))
+
+    @property
+    def simulated(self) -> bool:
+        """Whether ``dataset_description.json`` says ``"simulated": true``."""
+        return bool(self.description.get("simulated", False))
+
+    @property
+    def subjects(self) -> tuple[str, ...]:
+        """Subjects that have recordings."""
+        return tuple(dict.fromkeys(e.subject for e in self.recordings))
+
+    def __len__(self) -> int:
+        return len(self.recordings)
+
+    def __iter__(self) -> Iterator[RecordingEntry]:
+        return iter(self.recordings)
+
+    def __repr__(self) -> str:
+        sim = ", simulated" if self.simulated else ""
+        return (f"Dataset({str(self.root)!r}, subjects={len(self.subjects)}, "
+                f"recordings={len(self)}{sim})")
+
+    def read(self, entry: RecordingEntry) -> Recording:
+        """Read one recording (:func:`~earlyturn.data.recordings.read_recording`)."""
+        return read_recording(entry.path)
+
+
+def open_dataset(root: str | os.PathLike) -> Dataset:
+    """Open a dataset directory (see :class:`Dataset`)."""
+    return Dataset(root)
+
+
+def cache_dir(cache: str | os.PathLike | None = None) -> Path:
+    """``cache``, else ``$EARLYTURN_CACHE``, else ``~/.cache/earlyturn``."""
+    if cache is not None:
+        return Path(cache)
+    env = os.environ.get("EARLYTURN_CACHE")
+    return Path(env) if env else Path.home() / ".cache" / "earlyturn"
+
+
+def _default_path(cache: str | os.PathLike | None, subjects: int, trials: int, seed: int,
+                  params: object | None) -> Path:
+    from .simulator import SIMULATOR_VERSION, SimulatorParams
+
+    p = params or SimulatorParams()
+    return cache_dir(cache) / (f"sim-v{SIMULATOR_VERSION}-{p.key()}-s{subjects}x{trials}"
+                               f"-seed{seed}")
+
+
+def default_dataset(cache_dir: str | os.PathLike | None = None, progress: bool = True, *,
+                    subjects: int = DEFAULT_SUBJECTS, trials: int = DEFAULT_TRIALS,
+                    seed: int = DEFAULT_SEED, params: object | None = None,
+                    n_jobs: int = -1) -> Path:
+    """The paper-sized simulated dataset (12 subjects x 5 trials), simulated once and cached.
+
+    Parameters
+    ----------
+    cache_dir : path-like, optional
+        Default ``$EARLYTURN_CACHE`` or ``~/.cache/earlyturn``.
+    progress : bool
+        Show a progress bar while simulating.
+    subjects, trials, seed, params
+        What to simulate; they, and the simulator version, key the cache entry.
+    n_jobs : int
+        joblib processes while simulating (-1: all cores).
+
+    Returns
+    -------
+    Path
+        The dataset directory (an existing, complete one is reused as is).
+    """
+    from .simulator import simulate
+
+    path = _default_path(cache_dir, subjects, trials, seed, params)
+    if (path / "dataset_description.json").exists():
+        return path
+    return simulate(path, subjects=subjects, trials=trials, seed=seed, params=params,
+                    n_jobs=n_jobs, progress=progress, overwrite=True)
+
+
+def default_segments(cache_dir: str | os.PathLike | None = None, progress: bool = True, *,
+                     subjects: int = DEFAULT_SUBJECTS, trials: int = DEFAULT_TRIALS,
+                     seed: int = DEFAULT_SEED, params: object | None = None,
+                     n_jobs: int = -1) -> Path:
+    """The segments file of :func:`default_dataset`, built once and cached beside it.
+
+    Returns
+    -------
+    Path
+        ``<dataset>.segments.npz``, loadable with :meth:`predictors.segments.Segments.load`.
+    """
+    from .segment import segment_dataset
+
+    ds = default_dataset(cache_dir, progress, subjects=subjects, trials=trials, seed=seed,
+                         params=params, n_jobs=n_jobs)
+    out = ds.with_name(ds.name + ".segments.npz")
+    if out.exists():
+        return out
+    segment_dataset(ds, out, progress=progress, n_jobs=n_jobs)
+    return out

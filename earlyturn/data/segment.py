@@ -1,0 +1,235 @@
+"""The paper's segments {X_i, y_i} from a dataset of recordings.
+
+Section V-A of the paper: "846 segments of *requesting* state and 1305
+segments of *operating* state. The *operating* states were segmented to have a
+duration equal to the median length of all *requesting* states (approximately
+40 frames, or 2 seconds)". Here:
+
+- a **requesting segment** is one requesting row of an events table, from its
+  first frame ``round(onset * 20)`` to its end frame ``round((onset + duration) * 20)``
+  (exclusive);
+- the **operating length** ``L_op`` is the median requesting length over the
+  whole dataset, in frames (rounded);
+- **operating segments** are windows of ``L_op`` frames inside operating
+  periods (the explicit operating rows, or the gaps between requesting rows
+  when a table has none). The candidates tile each period back to back (at
+  most ``operating_per_period`` per period, spread evenly, when given); of a
+  recording's candidates, ``round(operating_ratio * n_requesting)`` are kept,
+  evenly spaced in time. The paper does not say how it chose its 1,305 windows
+  from far more operating time (tiling all of it gives about five operating
+  segments per request); the default ratio is the paper's, 1305 / 846, because
+  the class balance sets what an F1 score of the requesting class means.
+  ``operating_ratio=None`` keeps every candidate.
+
+Frames come from :func:`~earlyturn.data.align.align`, with recorded dropouts
+bridged by :meth:`~earlyturn.data.align.Aligned.filled` (hold the last value;
+the segments file must be finite inside each segment).
+
+The result is written as a :class:`predictors.segments.Segments` file.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from .align import FRAME_RATE, Aligned, align, event_frames
+from .dataset import Dataset, open_dataset
+from .recordings import read_recording
+
+__all__ = ["PAPER_OPERATING_RATIO", "operating_windows", "segment_arrays", "segment_dataset"]
+
+#: Operating segments per requesting segment in the paper (1,305 / 846).
+PAPER_OPERATING_RATIO: float = 1305 / 846
+
+
+def operating_windows(start: int, stop: int, length: int, at_most: int | None) -> list[int]:
+    """Start frames of operating windows of ``length`` frames inside ``[start, stop)``.
+
+    ``at_most`` windows, evenly spaced with equal gaps before, between and after
+    them (``None``: as many as fit, back to back from ``start``).
+
+    Examples
+    --------
+    >>> operating_windows(0, 100, 40, 2)
+    [7, 53]
+    >>> operating_windows(0, 100, 40, None)
+    [0, 40]
+    >>> operating_windows(10, 45, 40, 2)
+    []
+    """
+    if length < 1:
+        raise ValueError(f"operating_windows: 'length' must be >= 1 frame, got {length}")
+    span = stop - start
+    fit = span // length
+    if at_most is None:
+        return [start + i * length for i in range(fit)]
+    n = min(fit, at_most)
+    if n <= 0:
+        return []
+    gap = (span - n * length) / (n + 1)
+    return [start + int(round(gap * (i + 1) + i * length)) for i in range(n)]
+
+
+def _periods(al: Aligned) -> tuple[list[tuple[int, int, str]], list[tuple[int, int]]]:
+    """Requesting (start, stop, instrument) and operating (start, stop) frame ranges."""
+    T = al.frames.shape[0]
+    ev = al.events
+    starts, stops = event_frames(ev, al.rate)
+    req = [(int(a), int(min(b, T)), n) for a, b, s, n in zip(starts, stops, ev.state,
+                                                             ev.instrument)
+           if s == "requesting" and a < T]
+    if any(s == "operating" for s in ev.state):
+        op = [(int(a), int(min(b, T))) for a, b, s in zip(starts, stops, ev.state)
+              if s == "operating" and a < T]
+    else:
+        op, t = [], 0
+        for a, b, _ in req:
+            if a > t:
+                op.append((t, a))
+            t = b
+        if T > t:
+            op.append((t, T))
+    return req, op
+
+
+def _keep_evenly(n: int, k: int) -> list[int]:
+    """``k`` of ``n`` indices, evenly spread (all when ``k >= n``)."""
+    if k >= n:
+        return list(range(n))
+    return [int((i + 0.5) * n / k) for i in range(k)]
+
+
+def segment_arrays(items: Sequence[tuple[str, int, Aligned]], *,
+                   operating_ratio: float | None = PAPER_OPERATING_RATIO,
+                   operating_per_period: int | None = None, operating_length: int | None = None
+                   ) -> dict[str, np.ndarray]:
+    """Cut segments from aligned recordings.
+
+    Parameters
+    ----------
+    items : sequence of (subject, trial, Aligned)
+    operating_ratio : float or None
+        Operating segments kept per requesting segment, per recording (None: all).
+    operating_per_period : int or None
+        At most this many candidate windows per operating period (None: tile).
+    operating_length : int, optional
+        Window length in frames; default the median requesting length.
+
+    Returns
+    -------
+    dict
+        The keys of a segments file: ``X`` (N, L_max, C) float32 NaN-padded,
+        ``lengths``, ``y`` (1 requesting, 0 operating), ``subject``, ``trial``,
+        ``instrument``, ``channels``, ``sensors``, ``frame_rate``.
+    """
+    if not items:
+        raise ValueError("segment_arrays: 'items' must hold at least one recording, got none")
+    pieces = []
+    req_lengths = []
+    per = []
+    for subject, trial, al in items:
+        req, op = _periods(al)
+        per.append((subject, trial, al, req, op))
+        req_lengths += [b - a for a, b, _ in req]
+    if not req_lengths and operating_length is None:
+        raise ValueError("segment_arrays: no requesting rows in any recording, so there is no "
+                         "median length to cut operating windows with; pass operating_length")
+    L_op = int(operating_length or max(int(round(float(np.median(req_lengths)))), 1))
+    for subject, trial, al, req, op in per:
+        filled = al.filled()
+        for a, b, n in req:
+            if b > a:
+                pieces.append((filled[a:b], 1, subject, trial, n))
+        cand = [s for a, b in op for s in operating_windows(a, b, L_op, operating_per_period)]
+        if operating_ratio is not None:
+            n_req = sum(1 for a, b, _ in req if b > a)
+            cand = [cand[i] for i in _keep_evenly(len(cand),
+                                                  int(round(operating_ratio * n_req)))]
+        for s in cand:
+            pieces.append((filled[s:s + L_op], 0, subject, trial, ""))
+    channels = items[0][2].channels
+    N = len(pieces)
+    L_max = max(p[0].shape[0] for p in pieces)
+    X = np.full((N, L_max, len(channels)), np.nan, dtype=np.float32)
+    for i, p in enumerate(pieces):
+        X[i, : p[0].shape[0]] = p[0]
+    return {
+        "X": X,
+        "lengths": np.array([p[0].shape[0] for p in pieces], dtype=np.int64),
+        "y": np.array([p[1] for p in pieces], dtype=np.int64),
+        "subject": np.array([p[2] for p in pieces], dtype=str),
+        "trial": np.array([p[3] for p in pieces], dtype=np.int64),
+        "instrument": np.array([p[4] for p in pieces], dtype=str),
+        "channels": np.array(channels, dtype=str),
+        "sensors": np.array(items[0][2].sensors, dtype=str),
+        "frame_rate": np.float64(items[0][2].rate),
+    }
+
+
+def _align_one(path: Path, rate: float) -> Aligned:
+    return align(read_recording(path), rate=rate)
+
+
+def segment_dataset(dataset: str | os.PathLike | Dataset, out: str | os.PathLike, *,
+                    operating_ratio: float | None = PAPER_OPERATING_RATIO,
+                    operating_per_period: int | None = None, operating_length: int | None = None,
+                    rate: float = FRAME_RATE, progress: bool = False, n_jobs: int = 1) -> Path:
+    """Align every recording of a dataset, cut segments, write one segments ``.npz``.
+
+    Parameters
+    ----------
+    dataset : path-like or Dataset
+    out : path-like
+        The ``.npz`` to write (atomically, by :meth:`predictors.segments.Segments.save`).
+    operating_ratio, operating_per_period, operating_length
+        See :func:`segment_arrays`.
+    rate : float
+        Frame rate (20 Hz).
+    progress : bool
+        A rich progress bar over recordings.
+    n_jobs : int
+        joblib processes for reading and aligning (-1: all cores).
+
+    Returns
+    -------
+    Path
+        ``out``.
+    """
+    from predictors.segments import Segments
+
+    ds = dataset if isinstance(dataset, Dataset) else open_dataset(dataset)
+    if not len(ds):
+        raise ValueError(f"segment_dataset: dataset {ds.root} has no recordings")
+    entries = list(ds)
+    aligned: list[Aligned] = []
+    bar = None
+    if progress:
+        from rich.progress import Progress
+
+        bar = Progress(transient=True)
+        bar.start()
+        task = bar.add_task("aligning recordings", total=len(entries))
+    try:
+        if n_jobs == 1:
+            it = (_align_one(e.path, rate) for e in entries)
+        else:
+            from joblib import Parallel, delayed
+
+            it = Parallel(n_jobs=n_jobs, return_as="generator")(
+                delayed(_align_one)(e.path, rate) for e in entries)
+        for a in it:
+            aligned.append(a)
+            if bar is not None:
+                bar.advance(task)
+    finally:
+        if bar is not None:
+            bar.stop()
+    arrays = segment_arrays([(e.subject, e.run, a) for e, a in zip(entries, aligned)],
+                            operating_ratio=operating_ratio,
+                            operating_per_period=operating_per_period,
+                            operating_length=operating_length)
+    return Path(Segments(**arrays).save(out))
