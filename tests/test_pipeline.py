@@ -201,6 +201,7 @@ def test_conformance_kit():
     assert not failed, result
 
 
+@pytest.mark.slow  # torch import and training: seconds, not milliseconds
 def test_with_the_lstm_source():
     lstm = pytest.importorskip("predictors.lstm")
     X, L, y = make_data(N=24, T=8)
