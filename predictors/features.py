@@ -841,6 +841,7 @@ class FeaturePipeline:
         self.sensors_in_ = sens
         self.used_ = self._resolve_channels(names)
         self._smoothers = self._make_smoothers()
+        self._streaming_started = False
 
         if self.selection == "sample":
             sample, rest = selection_sample(labels, self.sample_fraction, self.seed)
@@ -944,8 +945,9 @@ class FeaturePipeline:
         Parameters
         ----------
         X : array_like, shape ``(N, L_max, C)``
-            Raw segments with the fitted channels in the fitted order.
-        lengths : array_like of int, shape ``(N,)``, optional
+            Raw segments with the fitted channels in the fitted order (also
+            ``(T, C)`` for one recording, or any ``(*lead, T, C)``).
+        lengths : array_like of int, shape ``(N,)`` (``lead``), optional
             Valid frames (None: inferred from the NaN padding).
         mask : array_like of bool, shape ``(N, L_max)`` or ``(N, L_max, C)``, optional
             Missing frames (True), bridged by the smoother up to ``max_gap``.
@@ -957,7 +959,16 @@ class FeaturePipeline:
         """
         owner = "FeaturePipeline.transform()"
         self._check_fitted(owner)
-        arr, L = self._prepare(X, lengths, owner)
+        raw = _as_signal(X, owner, "X")
+        if raw.ndim != 3:  # one recording (T, C), or any lead shape (*lead, T, C)
+            lead = raw.shape[:-2]
+            flat = raw.reshape((-1,) + raw.shape[-2:])
+            Lf = None if lengths is None else np.broadcast_to(np.asarray(lengths), lead).ravel()
+            mf = None if mask is None else _as_mask(mask, raw.shape, owner).reshape(
+                flat.shape)
+            out = self.transform(flat, Lf, mf)
+            return out.reshape(lead + out.shape[-2:])
+        arr, L = self._prepare(raw, lengths, owner)
         if arr.shape[-1] != len(self.channels_in_):
             raise ValueError(f"The 'X' parameter of {owner} must have {len(self.channels_in_)} "
                              f"channels (as fitted). Got {arr.shape[-1]} instead.")
@@ -1092,6 +1103,7 @@ class FeaturePipeline:
                              f"used, {pipe.standardizer_.mean_.shape[0]} normalised, "
                              f"{pipe.feature_index_.size} selected of {n_feat}.")
         pipe._smoothers = pipe._make_smoothers()
+        pipe._streaming_started = False
         pipe._needed = (np.arange(Cu) if pipe._kind == "raw"
                         else np.unique(pipe.feature_index_ // Q))
         return pipe

@@ -377,3 +377,20 @@ def test_params_clone_repr_and_errors():
     with pytest.raises(ValueError, match="'y' parameter of FeaturePipeline.fit\\(\\) must have "
                                          "shape \\(40,\\)"):
         FeaturePipeline("te_2").fit(X, L, y[:3], CHANNELS)
+
+
+def test_transform_any_lead_and_step_missing_and_refit_resets_stream():
+    X, L, y = make_data(N=12, seed=15, lengths=False)
+    pipe = FeaturePipeline("te_4", smoothing="kalman").fit(X, L, y, CHANNELS)
+    F = pipe.transform(X)
+    np.testing.assert_allclose(pipe.transform(X[3]), F[3])                  # (T, C)
+    np.testing.assert_allclose(pipe.transform(X.reshape(3, 4, 20, 5)), F.reshape(3, 4, 20, 4))
+    missing = np.zeros((12, 20), dtype=bool); missing[:, 4] = True
+    Fm = pipe.transform(X, mask=missing)
+    assert not np.allclose(Fm, F)
+    pipe.reset((12,))
+    stream = np.stack([pipe.step(X[:, t], missing=missing[:, t]) for t in range(20)], axis=1)
+    np.testing.assert_allclose(stream, Fm, rtol=1e-9, atol=1e-10, equal_nan=True)
+    pipe.step(X[:, 0])
+    pipe.fit(X, L, y, CHANNELS)  # a refit forgets the stream: the next step is frame 0
+    np.testing.assert_allclose(pipe.step(X[:, 0]), F[:, 0], atol=1e-12)
