@@ -517,6 +517,7 @@ def _floats(a: np.ndarray) -> list[Any]:
 
 
 def _unfloat(v: Any) -> float:
+    """Inverse of :func:`_floats` for one value (``"inf"``, ``"nan"`` or a number)."""
     return float(v)
 
 
@@ -649,9 +650,10 @@ class FeaturePipeline:
     correction : bool
         Yates' correction in the chi-squared test.
 
-    Attributes (after fit)
-    ----------------------
+    Attributes
+    ----------
     selected : list of str
+        (After :meth:`fit`, as every attribute below.)
         Names of the output features, e.g. ``"epoc.gyro_y+gabor1"`` (the raw
         channel names for ``"raw"``).
     ranking : Ranking or None
