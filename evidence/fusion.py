@@ -58,6 +58,8 @@ from evidence.sources import EvidenceSource, FusionState, mask_values
 __all__ = ["Fusion", "Trace", "FrameResult"]
 
 _DECISIONS = ("pignistic", "belief", "plausibility")
+#: Batch runs combine in time blocks of about this many frames x lead positions.
+_BLOCK = 8192
 _FORMAT = "earlyturn-trace/1"
 
 
@@ -76,18 +78,79 @@ def _ordered_preds(g: nx.DiGraph, node: str) -> list[str]:
     return sorted(g.predecessors(node), key=lambda p: g.edges[p, node].get("position", 0))
 
 
+def _member(n: int) -> np.ndarray:
+    """``member[A, i] = 1`` if hypothesis ``i`` is in subset ``A``: ``(2**n, n)``."""
+    idx = np.arange(1 << n)
+    return ((idx[:, None] >> np.arange(n)[None, :]) & 1).astype(np.float64)
+
+
 def _decide(frame: Frame, values: np.ndarray, method: str) -> np.ndarray:
-    """Index of the chosen hypothesis per batch position; -1 where the mass is vacuous."""
-    m = _wrap(frame, values)
+    """Index of the chosen hypothesis per batch position; -1 where the mass is vacuous.
+
+    The pignistic argmax needs no renormalisation by ``1 - m(∅)`` (a positive
+    factor), so it is one matrix product: ``Σ_{A ∋ ω} m(A) / |A|``.
+    """
+    n = len(frame)
+    member = _member(n)
     if method == "pignistic":
-        score = m.pignistic(on_total_conflict="nan")
+        card = member.sum(axis=1)
+        card[0] = 1.0
+        score = values @ (member / card[:, None])
     elif method == "belief":
-        score = values[..., [1 << i for i in range(len(frame))]]
+        score = values[..., [1 << i for i in range(n)]]
     else:
-        score = m.pl()[..., [1 << i for i in range(len(frame))]]
-    score = np.nan_to_num(score, nan=-1.0)
+        score = values @ member
     out = np.asarray(np.argmax(score, axis=-1), dtype=np.int64)
     return np.where(values[..., -1] >= 1.0, -1, out)
+
+
+def _commonality(v: np.ndarray) -> np.ndarray:
+    """``q(A) = Σ_{B ⊇ A} m(B)`` over the last axis (closed form on a binary frame)."""
+    if v.shape[-1] == 4:
+        q = np.empty(v.shape)
+        q[..., 0] = 1.0
+        np.add(v[..., 1], v[..., 3], out=q[..., 1])
+        np.add(v[..., 2], v[..., 3], out=q[..., 2])
+        q[..., 3] = v[..., 3]
+        return q
+    return _fmt.zeta_sup(v)
+
+
+def _from_commonality(q: np.ndarray) -> np.ndarray:
+    """The inverse of :func:`_commonality` for the non-empty subsets (entry ∅ is left undefined)."""
+    if q.shape[-1] == 4:
+        m = np.empty(q.shape)
+        m[..., 0] = 0.0
+        np.subtract(q[..., 1], q[..., 3], out=m[..., 1])
+        np.subtract(q[..., 2], q[..., 3], out=m[..., 2])
+        m[..., 3] = q[..., 3]
+        return m
+    return _fmt.mobius_sup(q)
+
+
+def _dempster_from_q(q: np.ndarray, names: Sequence[str], where: str,
+                     t0: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Dempster's rule from the product of commonalities: (normalised masses, K).
+
+    Normalises by the sum of the non-empty masses (not ``1 - K`` computed
+    apart), so near-total conflict stays exact; K = 1 raises. ``t0`` is the
+    frame index of the first entry of the time axis (the last batch axis) for
+    the positions in the error; None when there is no time axis.
+    """
+    m = _from_commonality(q)
+    m[..., 0] = 0.0
+    np.maximum(m, 0.0, out=m)  # Möbius round-off below zero is not evidence
+    s = m.sum(axis=-1)
+    if np.any(s <= 0.0):
+        pos = [tuple(int(i) for i in p) for p in np.argwhere(s <= 0.0)] if np.ndim(s) else [()]
+        if t0 is not None:
+            pos = [p[:-1] + (p[-1] + t0,) for p in pos]
+        raise TotalConflictError(
+            f"{where}: total conflict (K = 1) between {', '.join(names)} at (*lead, t) = "
+            f"{', '.join(map(str, pos[:10]))}{' ...' if len(pos) > 10 else ''}: Dempster's rule is "
+            "undefined there.", positions=pos, sources=names)
+    m /= s[..., None]
+    return m, np.clip(1.0 - s, 0.0, 1.0)
 
 
 # ---------------------------------------------------------------------------
@@ -697,11 +760,27 @@ class Fusion:
                 and self._graph.nodes[self._output]["rule"] == "dempster"
                 and next(iter(self._graph.successors(f"discount:{name}"))) == self._output)
 
-    def _combine(self, node: str, masses: dict[str, np.ndarray]) -> np.ndarray:
+    def _combine(self, node: str, masses: dict[str, np.ndarray], where: str = "Fusion.run",
+                 t0: int | None = 0) -> tuple[np.ndarray, np.ndarray | None]:
+        """One combination node: (values, K of its conjunctive combination or None)."""
         from evidence._rules import combine
         keys = _ordered_preds(self._graph, node)
+        rule = self._graph.nodes[node]["rule"]
+        if rule in ("dempster", "conjunctive"):
+            # the conjunctive rules are products of commonalities: one pass, K comes with it
+            q = _commonality(masses[keys[0]])
+            for k in keys[1:]:
+                q = q * _commonality(masses[k])
+            if rule == "dempster":
+                return _dempster_from_q(q, self._inputs(node), f"{where}, node {node!r}", t0)
+            m = _from_commonality(q)
+            m[..., 0] = 0.0
+            np.maximum(m, 0.0, out=m)
+            K = np.clip(1.0 - m.sum(axis=-1), 0.0, 1.0)
+            m[..., 0] = K
+            return m, K
         ms = [_wrap(self.frame, masses[k]) for k in keys]
-        return combine(ms, rule=self._graph.nodes[node]["rule"], names=self._inputs(node)).values
+        return combine(ms, rule=rule, names=self._inputs(node)).values, None
 
     def _discounted(self, name: str, values: np.ndarray) -> np.ndarray:
         r = self.discount.get(name, 1.0)
@@ -711,9 +790,17 @@ class Fusion:
         out[..., -1] += 1.0 - r
         return out
 
-    def _conflict(self, arrays: list[np.ndarray]) -> np.ndarray:
-        from evidence._rules import conflict
-        return conflict([_wrap(self.frame, a) for a in arrays])
+    def _conflict(self, arrays: list[np.ndarray], Ks: dict[str, Any]) -> np.ndarray:
+        """K of the conjunctive combination of every (discounted) input."""
+        if len(self._order) == 1 and Ks.get(self._output) is not None:
+            return Ks[self._output]  # one node reads every source: its K is the overall K
+        q = _commonality(arrays[0])
+        for a in arrays[1:]:
+            q = q * _commonality(a)
+        m = _from_commonality(q)
+        m[..., 0] = 0.0
+        np.maximum(m, 0.0, out=m)
+        return np.clip(1.0 - m.sum(axis=-1), 0.0, 1.0)
 
     # -- batch ---------------------------------------------------------------------
     def run(self, inputs: Mapping[str, Any], dropout: Any = None, lengths: Any = None, *,
@@ -787,78 +874,135 @@ class Fusion:
         downstream: set[str] = set()
         for r in self._recursive:
             downstream |= nx.descendants(self._graph, r) | {r}
-        for node in self._order:
-            if node not in downstream:
-                vals[node] = self._combine(node, vals)
-        if not self._recursive:
-            fused = vals[self._output]
-        elif self._fast_recursion():
-            fused = self._run_fast(vals, mask, initial)
-            r = self._recursive[0]
-            prev = np.concatenate([_vacuous_values(lead + (1,), size) if initial is None
-                                   else np.asarray(initial.values)[..., None, :], fused[..., :-1, :]], axis=-2)
-            own[r] = mask_values(prev, mask[..., self._names.index(r)])
-            vals[f"discount:{r}"] = own[r]
-        else:
+        fused = np.empty(shape + (size,))
+        conflict = np.empty(shape)
+        decision = np.empty(shape, dtype=np.int64)
+        if self._recursive and not self._fast_recursion():
+            for node in self._order:
+                if node not in downstream:
+                    vals[node] = self._combine(node, vals)[0]
             fused = self._run_loop(vals, own, mask, L, int(offset), lead, T, initial)
-        conflict = self._conflict([vals[f"discount:{s}"] for s in self._names])
-        decision = _decide(self.frame, fused, self.decision)
+            conflict = self._conflict([vals[f"discount:{s}"] for s in self._names], {})
+            decision = _decide(self.frame, fused, self.decision)
+        else:
+            # time blocks of about _BLOCK values keep the temporaries in cache
+            block = max(64, _BLOCK // max(1, int(np.prod(lead, dtype=int))))
+            fast = bool(self._recursive)
+            if fast:
+                r = self._recursive[0]
+                own[r] = np.empty(shape + (size,))
+                vals[f"discount:{r}"] = own[r]
+                carry = self._initial_carry(lead, initial)
+            for c0 in range(0, T, block):
+                c1 = min(T, c0 + block)
+                sl = {k: v[..., c0:c1, :] for k, v in vals.items()}
+                Ks: dict[str, Any] = {}
+                for node in self._order:
+                    if node not in downstream:
+                        sl[node], Ks[node] = self._combine(node, sl, "Fusion.run", c0)
+                if fast:
+                    f, Ks[self._output], prev, carry = self._fast_block(sl, mask[..., c0:c1, :], carry, c0)
+                    own[r][..., c0:c1, :] = prev
+                    sl[f"discount:{r}"] = prev
+                else:
+                    f = sl[self._output]
+                fused[..., c0:c1, :] = f
+                conflict[..., c0:c1] = self._conflict([sl[f"discount:{s}"] for s in self._names], Ks)
+                decision[..., c0:c1] = _decide(self.frame, f, self.decision)
         return Trace(self.frame, self._names, _wrap(self.frame, fused), conflict,
                      {s: _wrap(self.frame, own[s]) for s in self._names}, ~mask, decision,
                      self.conflict_threshold, self.decision, L)
 
-    def _run_fast(self, vals: dict[str, np.ndarray], mask: np.ndarray, initial: Mass | None) -> np.ndarray:
-        """Undiscounted recursion into a Dempster output: cumulative log-commonalities."""
+    def _initial_carry(self, lead: tuple[int, ...], initial: Mass | None) -> tuple[np.ndarray, ...]:
+        """State of the vectorised recursion before frame 0: (log Q, zero flags, previous fused).
+
+        No initial mass is the vacuous one, q = 1: a window that starts at frame 0.
+        """
+        size = self.frame.size
+        if initial is None:
+            return (np.zeros(lead + (size - 1,)), np.zeros(lead + (size - 1,), dtype=bool),
+                    np.broadcast_to(_vacuous_values((), size), lead + (size,)))
+        q = _commonality(np.asarray(initial.values))[..., 1:]
+        zero = q <= 0.0
+        logq = np.zeros(q.shape)
+        np.log(q, out=logq, where=~zero)
+        return logq, zero, np.asarray(initial.values)
+
+    def _fast_block(self, sl: dict[str, np.ndarray], mask: np.ndarray, carry: tuple[np.ndarray, ...],
+                    c0: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[np.ndarray, ...]]:
+        """Undiscounted recursion into a Dempster output, for one block of frames.
+
+        ``fused_t = fused_{t-1} ⊕ others_t`` makes ``Q_t(A) ∝ Π_{s in window} q_s(A)``
+        for ``A ≠ ∅``, the window starting at the last frame where the
+        recursion was dropped (or carrying on from the block before, whose
+        normalised log-commonality is ``carry``). A zero commonality anywhere
+        in the window zeroes that subset. Returns (fused, K, the recursion's
+        own mass = previous fused mass, vacuous where dropped, new carry).
+        """
         r = self._recursive[0]
         j = self._names.index(r)
         others = self._inputs(self._output)
         others.remove(r)
         keys = [f"discount:{o}" if o in self._names else o for o in others]
-        q = None
-        for k in keys:
-            qk = _fmt.zeta_sup(vals[k])
-            q = qk if q is None else q * qk
         shape = mask.shape[:-1]
+        lead, C = shape[:-1], shape[-1]
         size = self.frame.size
-        if q is None:  # only the recursion feeds the output: everything stays vacuous
-            q = np.ones(shape + (size,))
-        q = q[..., 1:]  # non-empty subsets only: Dempster's normalisation rescales them together
-        if initial is not None:  # the mass before frame 0 enters unless the recursion is dropped there
-            q = q.copy()
-            q_init = _fmt.zeta_sup(np.asarray(initial.values))[..., 1:]
-            q[..., 0, :] *= np.where(mask[..., 0, j][..., None], 1.0, q_init)
+        c_log, c_zero, c_prev = carry
+        q_raw = _commonality(sl[keys[0]]) if keys else np.ones(shape + (size,))
+        for k in keys[1:]:
+            q_raw *= _commonality(sl[k])
+        q = q_raw[..., 1:]  # non-empty subsets only: Dempster's normalisation rescales them together
         zero = q <= 0.0
-        with np.errstate(divide="ignore"):
-            logq = np.where(zero, 0.0, np.log(np.where(zero, 1.0, q)))
-        T = shape[-1]
-        reset = mask[..., j].copy()
-        if initial is None:
-            reset[..., 0] = True
-        idx = np.where(reset, np.arange(T), 0)
-        start = np.maximum.accumulate(idx, axis=-1)  # first frame of the current recursion window
-        S = np.concatenate([np.zeros(shape[:-1] + (1, size - 1)), np.cumsum(logq, axis=-2)], axis=-2)
-        Z = np.concatenate([np.zeros(shape[:-1] + (1, size - 1), dtype=np.int64),
-                            np.cumsum(zero, axis=-2, dtype=np.int64)], axis=-2)
-        sel = start[..., None]
-        W = S[..., 1:, :] - np.take_along_axis(S, np.broadcast_to(sel, S[..., 1:, :].shape), axis=-2)
-        ZW = Z[..., 1:, :] - np.take_along_axis(Z, np.broadcast_to(sel, Z[..., 1:, :].shape), axis=-2)
-        W[ZW > 0] = -np.inf
+        W = np.zeros(q.shape)
+        np.log(q, out=W, where=~zero)
+        np.cumsum(W, axis=-2, out=W)
+        ar = np.arange(C)
+        reset = mask[..., j]
+        start = np.maximum.accumulate(np.where(reset, ar, -1), axis=-1)  # -1: window began before
+        before = start - 1
+        if lead:
+            flat = W.reshape((-1, C, size - 1))
+            rows = np.arange(flat.shape[0])[:, None]
+            S0 = flat[rows, np.maximum(before, 0).reshape((-1, C))].reshape(W.shape)
+        else:
+            S0 = W[np.maximum(before, 0)]
+        cont = (start < 0)[..., None]
+        S0 = np.where((before >= 0)[..., None], S0, 0.0)
+        W -= S0
+        W += np.where(cont, c_log[..., None, :], 0.0)
+        last_zero = np.maximum.accumulate(np.where(zero, ar[:, None], -1), axis=-2)
+        Z = last_zero >= np.maximum(start, 0)[..., None]
+        Z |= cont & c_zero[..., None, :]
+        np.copyto(W, -np.inf, where=Z)
         mx = W.max(axis=-1, keepdims=True)
         dead = ~np.isfinite(mx[..., 0])
         if np.any(dead):
-            pos = [tuple(int(i) for i in p) for p in np.argwhere(dead)]
+            names = self._inputs(self._output)
+            pos = [tuple(int(i) for i in p[:-1]) + (int(p[-1]) + c0,) for p in np.argwhere(dead)]
             raise TotalConflictError(
-                f"Fusion: total conflict (K = 1) between {', '.join(self._inputs(self._output))} at "
-                f"(*lead, t) = {', '.join(map(str, pos[:10]))}{' ...' if len(pos) > 10 else ''}: Dempster's "
-                "rule is undefined there.", positions=pos, sources=self._inputs(self._output))
+                f"Fusion.run: total conflict (K = 1) between {', '.join(names)} at (*lead, t) = "
+                f"{', '.join(map(str, pos[:10]))}{' ...' if len(pos) > 10 else ''}: Dempster's "
+                "rule is undefined there.", positions=pos, sources=names)
+        W -= mx
         Q = np.empty(shape + (size,))
         Q[..., 0] = 0.0
-        np.exp(W - mx, out=Q[..., 1:])
-        m = _fmt.mobius_sup(Q)
-        m[..., 0] = 0.0
-        np.maximum(m, 0.0, out=m)
-        m /= m.sum(axis=-1, keepdims=True)
-        return m
+        np.exp(W, out=Q[..., 1:])
+        fused = _from_commonality(Q)
+        fused[..., 0] = 0.0
+        np.maximum(fused, 0.0, out=fused)
+        fused /= fused.sum(axis=-1, keepdims=True)
+        prev = np.empty(shape + (size,))
+        prev[..., 0, :] = c_prev
+        prev[..., 1:, :] = fused[..., :-1, :]
+        prev = mask_values(prev, reset)
+        q_raw *= _commonality(prev)
+        m_all = _from_commonality(q_raw)
+        m_all[..., 0] = 0.0
+        np.maximum(m_all, 0.0, out=m_all)
+        K = np.clip(1.0 - m_all.sum(axis=-1), 0.0, 1.0)
+        last = W[..., -1, :]
+        new_carry = (np.where(Z[..., -1, :], 0.0, last), Z[..., -1, :].copy(), fused[..., -1, :].copy())
+        return fused, K, prev, new_carry
 
     def _run_loop(self, vals: dict[str, np.ndarray], own: dict[str, np.ndarray], mask: np.ndarray,
                   L: np.ndarray | None, offset: int, lead: tuple[int, ...], T: int,
@@ -883,7 +1027,7 @@ class Fusion:
                 vals[f"discount:{s.name}"][..., t, :] = self._discounted(s.name, v)
             frame_vals = {k: a[..., t, :] for k, a in vals.items()}
             for n in down:
-                frame_vals[n] = self._combine(n, frame_vals)
+                frame_vals[n] = self._combine(n, frame_vals, f"Fusion.run, frame {t}", None)[0]
                 vals[n][..., t, :] = frame_vals[n]
             prev = _wrap(self.frame, np.array(frame_vals[self._output]))
         return vals[self._output]
@@ -956,10 +1100,11 @@ class Fusion:
             v = mask_values(self._check_mass(s, m, lead, "step()"), d[..., j])
             own[s.name] = v
             vals[f"discount:{s.name}"] = self._discounted(s.name, v)
+        Ks: dict[str, Any] = {}
         for n in self._order:
-            vals[n] = self._combine(n, vals)
+            vals[n], Ks[n] = self._combine(n, vals, f"Fusion.step, frame {t}", None)
         fused = _wrap(self.frame, vals[self._output])
-        conflict = self._conflict([vals[f"discount:{s}"] for s in self._names])
+        conflict = self._conflict([vals[f"discount:{s}"] for s in self._names], Ks)
         st["previous"] = fused
         st["t"] = t + 1
         return FrameResult(t, fused, conflict, {s: _wrap(self.frame, own[s]) for s in self._names}, ~d,

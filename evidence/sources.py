@@ -289,14 +289,15 @@ def mask_values(values: np.ndarray, mask: np.ndarray | None) -> np.ndarray:
     """Mass values with the masked batch positions replaced by the vacuous mass.
 
     ``values`` has shape ``batch_shape + (2**n,)``; ``mask`` is bool of
-    ``batch_shape`` (or None). Returns a new array when something is masked.
+    ``batch_shape`` (or None). Returns a new array when something is masked,
+    ``values`` itself otherwise.
     """
     if mask is None or not np.any(mask):
         return values
-    out = np.array(values, dtype=float, copy=True)
-    out[mask] = 0.0
-    out[mask, -1] = 1.0
-    return out
+    size = values.shape[-1]
+    vacuous = np.zeros(size)
+    vacuous[-1] = 1.0
+    return np.where(np.asarray(mask)[..., None], vacuous, values)
 
 
 def _mass(frame: Frame, values: np.ndarray) -> Mass:

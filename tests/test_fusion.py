@@ -346,3 +346,19 @@ def test_streaming_step_result():
     assert r1.t == 1
     assert float(r1.fused.bel("requesting")) > float(r0.fused.bel("requesting"))
     assert "FrameResult(t=1" in repr(r1)
+
+
+@pytest.mark.parametrize("lead", [(), (2,)])
+def test_time_blocks_carry_the_recursion_exactly(monkeypatch, lead):
+    import evidence.fusion as fusion_module
+    T = 90
+    srcs = sensors() + [TaskProgress(expected_length=30), TemporalRecursion()]
+    xs = inputs(lead, T, seed=8)
+    mask = np.random.default_rng(9).random(lead + (T, 5)) < 0.15
+    mask[..., 40:47, 4] = True  # a burst of lost recursion straddling a block edge
+    whole = Fusion(F, srcs).run(xs, dropout=mask)
+    monkeypatch.setattr(fusion_module, "_BLOCK", 7 * max(1, int(np.prod(lead))))
+    blocked = Fusion(F, srcs).run(xs, dropout=mask)
+    looped = Fusion(F, srcs[:-1] + [NoFastRecursion()]).run(xs, dropout=mask)
+    assert blocked.allclose(whole, rtol=1e-12, atol=1e-13)
+    assert blocked.allclose(looped, rtol=1e-10, atol=1e-12)
