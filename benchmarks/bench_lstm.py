@@ -19,6 +19,11 @@ Ratios are taken in the same process, side by side. Run::
 
     .venv/bin/python benchmarks/bench_lstm.py            # writes benchmarks/results/lstm.md
     .venv/bin/python benchmarks/bench_lstm.py --quick    # a smoke run, prints only
+    .venv/bin/python benchmarks/bench_lstm.py --segments PATH.npz   # plus one fold of real segments
+
+The ``--segments`` section trains per-sensor ``te_10`` LSTMs on one
+leave-one-subject-out fold of a segments file (e.g. the cached simulated
+dataset of ``earlyturn run``) and records the epoch counts early stopping gives.
 """
 
 from __future__ import annotations
@@ -151,6 +156,69 @@ def bench_streaming(frames: int, repeat: int, threads: int):
     return t_ours, t_torch, diff
 
 
+def bench_segments(path: str, test_subject: str | None, threads: int, max_epochs: int,
+                   label: str = "") -> str:
+    """One leave-one-subject-out fold of a real segments file: per-sensor ``te_10`` LSTMs.
+
+    The features are the paper's pipeline (EWMA, normalisation on the training
+    subjects, causal filter bank, top 10 encoded channels by χ² within the
+    sensor, fitted on the training fold), one LSTM per sensor with the paper's
+    hyper-parameters and early stopping. Returns a Markdown section.
+    """
+    from predictors.features import FeaturePipeline
+    from predictors.segments import Segments
+
+    seg = Segments.load(path)
+    X, L, y = np.asarray(seg.X), np.asarray(seg.lengths), np.asarray(seg.y)
+    subj = np.asarray(seg.subject)
+    test_subject = test_subject or str(np.unique(subj)[0])
+    te = subj == test_subject
+    names = list(seg.channels)
+    rows = ["| sensor | features | feature time | training time | epochs (best) | Adam steps | "
+            "test accuracy τ = 10 / 50 / 100 % |", "|---|---|---|---|---|---|---|"]
+    sources, test_feats = [], []
+    for sensor in seg.sensor_names:
+        t0 = time.perf_counter()
+        pipe = FeaturePipeline("te_10", channels=[f"{sensor}.*"])
+        ftr = pipe.fit_transform(X[~te], L[~te], y[~te], names)
+        fte = pipe.transform(X[te], L[te])
+        t1 = time.perf_counter()
+        src = LSTMSource(sensor, FRAME, max_epochs=max_epochs, patience=10, seed=0, threads=threads)
+        src.fit(ftr, y[~te], lengths=L[~te], groups=subj[~te])
+        t2 = time.perf_counter()
+        P = src.predict_proba(fte, L[te])
+        acc = []
+        for tau in (0.1, 0.5, 1.0):
+            idx = np.maximum(1, np.ceil(tau * L[te] - 1e-9).astype(int)) - 1
+            acc.append(float((P[np.arange(int(te.sum())), idx].argmax(-1) == y[te]).mean()))
+        h = src.history_
+        rows.append(f"| {sensor} | {ftr.shape[0]} × {ftr.shape[1]} × {ftr.shape[2]} | {t1 - t0:.1f} s "
+                    f"| {t2 - t1:.1f} s | {h['epochs']} ({h['best_epoch']}) | {h['iterations']} | "
+                    + " / ".join(f"{a:.2f}" for a in acc) + " |")
+        print(rows[-1], flush=True)
+        sources.append(src)
+        test_feats.append(np.nan_to_num(fte[0, :L[te][0]]))
+    T = min(len(f) for f in test_feats)
+
+    def stream() -> None:
+        for s in sources:
+            s.reset()
+        for t in range(T):
+            for s, f in zip(sources, test_feats):
+                s.step(f[t])
+
+    per_frame = _median_time(stream, 15) / T
+    return ("## One fold of a segments file\n\n"
+            f"`{Path(path).name}`{' — ' + label if label else ''} ({seg!r}), test subject "
+            f"{test_subject}, the other "
+            f"{len(np.unique(subj)) - 1} for training (2 of them for validation). Per-sensor "
+            "`te_10` features (`FeaturePipeline('te_10', channels=['<sensor>.*'])`, fitted on the "
+            "training fold), one LSTM per sensor, paper hyper-parameters, patience 10, at most "
+            f"{max_epochs} epochs, torch threads = {threads}.\n\n" + "\n".join(rows) + "\n\n"
+            f"Streaming step of the three trained sources on the test subject's first segment: "
+            f"{per_frame * 1e6:.0f} µs per frame (three masses out).\n")
+
+
 def machine() -> str:
     cpu = platform.processor() or "unknown CPU"
     try:
@@ -169,6 +237,9 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="small smoke run; prints, writes nothing")
     ap.add_argument("--threads", type=int, default=1, help="torch threads for every workload")
     ap.add_argument("--max-epochs", type=int, default=200)
+    ap.add_argument("--segments", help="also train one fold of this segments .npz (per-sensor te_10)")
+    ap.add_argument("--test-subject", help="test subject of that fold (default: the first)")
+    ap.add_argument("--label", default="", help="what the segments file is (printed with it)")
     args = ap.parse_args()
     if args.quick:
         X, y, lengths, subjects = make_dataset(n_subjects=3, n_per_subject=40)
@@ -210,14 +281,19 @@ def main() -> None:
     extra = (f"Test-subject accuracy (synthetic data) at τ = 10 %, 50 %, 100 %: "
              f"{acc[0.1]:.2f}, {acc[0.5]:.2f}, {acc[1.0]:.2f}; best validation accuracy "
              f"(every frame) {h['val_accuracy'][h['best_epoch'] - 1]:.2f}.")
-    text = "\n".join(table) + "\n\n" + extra + "\n"
+    text = "## Synthetic fold\n\n" + "\n".join(table) + "\n\n" + extra + "\n"
     print(text)
+    if args.segments:
+        text += "\n" + bench_segments(args.segments, args.test_subject, args.threads, max_epochs,
+                                       args.label)
     if not args.quick:
         RESULTS.parent.mkdir(parents=True, exist_ok=True)
         header = (
             "# LSTMSource benchmark\n\n"
             "Written by `benchmarks/bench_lstm.py` "
-            f"(`.venv/bin/python benchmarks/bench_lstm.py --threads {args.threads}`), "
+            f"(`.venv/bin/python benchmarks/bench_lstm.py --threads {args.threads}"
+            + (f" --segments {args.segments}" if args.segments else "")
+            + (f" --label '{args.label}'" if args.label else "") + "`), "
             f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.\n\n"
             f"Machine: {machine()}; torch threads = {args.threads}.\n\n"
             "Synthetic data at the paper's size (see the script's docstring); paper "
