@@ -312,7 +312,7 @@ def budget(config: ModelConfig, preset: str) -> ModelConfig:
     and a larger template search; ``"test"`` is tiny (a couple of epochs).
     """
     presets = {
-        "run": (LSTMSettings(max_epochs=25, patience=3), 120),
+        "run": (LSTMSettings(max_epochs=30, patience=4), 120),
         "reproduce": (LSTMSettings(max_epochs=40, patience=5), 200),
         "test": (LSTMSettings(max_epochs=2, patience=1, batch_size=64), 20),
         "paper": (LSTMSettings(max_epochs=200, patience=20), None),
@@ -391,8 +391,8 @@ def load_config(path: str | Path) -> EvaluationConfig:
 
         [training]                            # every LSTM
         hidden_size = 32
-        max_epochs = 25
-        patience = 3
+        max_epochs = 30
+        patience = 4
 
     Raises
     ------

@@ -705,46 +705,69 @@ def check_segments(segments: Any, taus: Sequence[float] = TAUS,
 
 @dataclass(frozen=True)
 class _Task:
-    config: ModelConfig
+    """One fit on one fold, predicting for every configuration that shares the fit."""
+
+    configs: tuple[ModelConfig, ...]
     fold: int
     subject: Any
     train: np.ndarray
     test: np.ndarray
     taus: tuple[float, ...]
-    scenarios: tuple[str, ...]
-    save_dir: str | None
+    scenarios: tuple[tuple[str, ...], ...]
+    save_dirs: tuple[str | None, ...]
 
 
-def _run_task(segments: Any, task: _Task) -> dict[str, Any]:
+def _training_key(cfg: ModelConfig) -> Any:
+    """Configurations with equal keys train the very same models.
+
+    Fusion configurations that differ only in how they fuse (context, previous
+    belief, rule) share their per-sensor LSTMs: they are fitted once per fold,
+    which also makes experiment 3 a comparison of the fusion alone.
+    """
+    from earlyturn.configs import ContextSettings, PrevSettings
+
+    if cfg.kind != "fusion":
+        return ("single", cfg.name)
+    return replace(cfg, name="", context=ContextSettings(), prev=PrevSettings(), rule="dempster")
+
+
+def _run_task(segments: Any, task: _Task) -> list[dict[str, Any]]:
     """Fit on the training fold, predict the test fold: one unit of parallel work."""
+    first = task.configs[0]
     try:
         import torch
 
-        torch.set_num_threads(max(1, task.config.lstm.threads))
+        torch.set_num_threads(max(1, first.lstm.threads))
     except ImportError:  # pragma: no cover - torch is a dependency
         pass
     t0 = time.perf_counter()
     train, test = segments.subset(task.train), segments.subset(task.test)
-    model = make_model(task.config)
-    if task.config.normalization == "global":
+    model = make_model(first)
+    if first.normalization == "global":
         model.everything = segments
     model.fit(train)
     t_fit = time.perf_counter() - t0
-    preds = model.predict_scenarios(test, task.taus, task.scenarios)
-    if task.save_dir is not None and isinstance(model, FusionModel):
-        model.save(task.save_dir, extra={"test_subject": task.subject, "fold": task.fold,
-                                         "trained_on": "all subjects but the test subject"})
-    return {"config": task.config.name, "fold": task.fold, "subject": task.subject,
-            "test": task.test, "predictions": preds, "info": model.info_,
-            "fit_seconds": t_fit, "seconds": time.perf_counter() - t0}
+    out = []
+    for cfg, scs, save in zip(task.configs, task.scenarios, task.save_dirs, strict=True):
+        model.config = cfg
+        preds = model.predict_scenarios(test, task.taus, scs)
+        if save is not None and isinstance(model, FusionModel):
+            model.save(save, extra={"test_subject": task.subject, "fold": task.fold,
+                                    "trained_on": "all subjects but the test subject"})
+        out.append({"config": cfg.name, "fold": task.fold, "subject": task.subject,
+                    "test": task.test, "predictions": preds, "info": model.info_,
+                    "fit_seconds": t_fit, "shared_fit": len(task.configs) > 1,
+                    "seconds": time.perf_counter() - t0})
+    return out
 
 
 def _run_parallel(segments: Any, items: list[Any], backend: str, n_jobs: int,
                   scheduler: str | None, progress: Any) -> list[Any]:
     from predictors.parallel import run_folds
 
-    return list(run_folds(_run_task, items, backend=backend, n_jobs=n_jobs, scheduler=scheduler,
-                          shared=segments, progress=progress, label="folds x configurations"))
+    done = run_folds(_run_task, items, backend=backend, n_jobs=n_jobs, scheduler=scheduler,
+                     shared=segments, progress=progress, label="folds x models")
+    return [rec for recs in done for rec in recs]
 
 
 def evaluate_configs(segments: Any, configs: Sequence[ModelConfig | str],
@@ -755,8 +778,9 @@ def evaluate_configs(segments: Any, configs: Sequence[ModelConfig | str],
     """Leave-one-subject-out evaluation of several configurations.
 
     Every configuration is fitted per fold on the training subjects only
-    (a fresh model per fold) and predicts the test subject at every τ. Folds
-    and configurations run in parallel (``backend="joblib"``: local
+    (a fresh model per fold) and predicts the test subject at every τ; fusion
+    configurations that differ only in how they fuse share one fit of their
+    per-sensor LSTMs per fold. Folds and models run in parallel (``backend="joblib"``: local
     processes; ``"dask"``: the cluster at ``scheduler``).
 
     Parameters
@@ -803,7 +827,7 @@ def evaluate_configs(segments: Any, configs: Sequence[ModelConfig | str],
         for sc in scs:
             Scenario.parse(sc)
     folds = check_segments(segments, taus, cfgs)
-    tasks = []
+    groups: dict[Any, list[tuple[ModelConfig, tuple[str, ...]]]] = {}
     for cfg in cfgs:
         scs = tuple(scenarios.get(cfg.name, ("none",)))
         if "none" not in scs:
@@ -811,12 +835,16 @@ def evaluate_configs(segments: Any, configs: Sequence[ModelConfig | str],
         if cfg.kind != "fusion" and scs != ("none",):
             raise ExperimentError(f"Dropout scenarios apply to fusion configurations only; "
                                   f"{cfg.name!r} is {cfg.kind!r}.")
+        groups.setdefault(_training_key(cfg), []).append((cfg, scs))
+    tasks = []
+    for members in groups.values():
         for i, fold in enumerate(folds):
-            subj, tr, te = fold.test_group, np.asarray(fold.train), np.asarray(fold.test)
-            save = None
-            if save_models is not None and cfg.kind == "fusion" and i == save_fold:
-                save = str(Path(save_models) / cfg.name)
-            tasks.append(_Task(cfg, i, subj, tr, te, taus, scs, save))
+            saves = tuple(str(Path(save_models) / c.name) if save_models is not None
+                          and c.kind == "fusion" and i == save_fold else None
+                          for c, _ in members)
+            tasks.append(_Task(tuple(c for c, _ in members), i, fold.test_group,
+                               np.asarray(fold.train), np.asarray(fold.test), taus,
+                               tuple(sc for _, sc in members), saves))
     t0 = time.perf_counter()
     records = _run_parallel(segments, tasks, backend, n_jobs, scheduler, progress)
     wall = time.perf_counter() - t0

@@ -120,3 +120,16 @@ def test_lstm_model_fits_and_predicts_labels(split):
     pred = m.predict(test, X.TAUS)
     assert pred.shape == (len(test.y), 10) and set(np.unique(pred)) <= {0, 1}
     assert len(m.info_["features"]) == 2 and m.info_["epochs"] >= 1
+
+
+def test_fusion_variants_share_one_fit_and_equal_separate_runs():
+    seg = toy_segments(subjects=("a", "b"), per_class=4, length=12, seed=4)
+    both = X.evaluate_configs(seg, [tiny("fusion_te_10"), tiny("fusion_te_10_context")], n_jobs=1)
+    alone = X.evaluate_configs(seg, [tiny("fusion_te_10_context")], n_jobs=1)
+    for fold in (0, 1):
+        assert np.array_equal(both["configs"]["fusion_te_10_context"]["predictions"][fold]["none"],
+                              alone["configs"]["fusion_te_10_context"]["predictions"][fold]["none"])
+    rows = both["configs"]["fusion_te_10"]["scenarios"]["none"]["folds"]
+    assert rows[0]["info"]["epochs"] == both["configs"]["fusion_te_10_context"]["scenarios"][
+        "none"]["folds"][0]["info"]["epochs"]
+    assert "significance" in both and both["significance"]["blocks"] == ["fold", "tau"]
