@@ -735,6 +735,13 @@ class LSTMSource(EvidenceSource):
         n = self.n_classes
         if not mb.any():
             proba = self._forward64(xb)
+        elif (mb[:, 1:] >= mb[:, :-1]).all():
+            # only trailing frames missing (padding): the rows are compact already
+            counts = (~mb).sum(axis=1)
+            tmax = int(counts.max()) if counts.size else 0
+            proba = np.full((xb.shape[0], T, n), np.nan)
+            proba[:, :tmax] = self._forward64(xb[:, :tmax])
+            proba[mb] = np.nan
         else:
             xc, order, counts = _compact(xb, mb)
             tmax = int(counts.max()) if counts.size else 0
