@@ -332,3 +332,26 @@ def test_left_out_frames_equal_removed_frames():
     for i in range(12):
         want = dtw.prefix_distances_many(x[i][keep[i]][None], None, templates)[0]
         np.testing.assert_array_equal(got[i][:, keep[i]], want)
+
+
+@pytest.mark.slow
+def test_no_cache_locator_compiles_in_memory():
+    # On a read-only install numba finds no cache locator at all (no writable
+    # __pycache__, no writable user cache). Restricting numba to the IPython
+    # locator, which never applies outside IPython, gives exactly that state
+    # (chmod cannot: the tests may run as root). The module must import, compile
+    # in memory and agree.
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, NUMBA_CACHE_LOCATOR_CLASSES="IPythonCacheLocator")
+    env.pop("NUMBA_CACHE_DIR", None)
+    code = ("import numpy as np; from predictors import dtw; "
+            "a = np.array([[0., 0.], [1., 2.], [3., 1.]]); b = np.array([[0., 1.], [2., 2.], [3., 0.]]); "
+            "print(dtw.CACHE_ENABLED, dtw.distance(a, b), dtw.pairwise([a, b])[0, 1], "
+            "dtw.prefix_distances_many(a[None], None, [b])[0, 0, -1])")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                         timeout=600)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["False", "3.0", "3.0", "3.0"]
