@@ -79,11 +79,22 @@ def best(fn: Any, repeat: int) -> float:
     return min(times)
 
 
+def paired(fns: list[Any], repeat: int) -> list[float]:
+    """Best time of each function, run interleaved so that machine load hits them alike."""
+    times: list[list[float]] = [[] for _ in fns]
+    for _ in range(repeat):
+        for k, fn in enumerate(fns):
+            t0 = time.perf_counter()
+            fn()
+            times[k].append(time.perf_counter() - t0)
+    return [min(t) for t in times]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=100_000)
     ap.add_argument("--stream-frames", type=int, default=3_000)
-    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--repeat", type=int, default=10)
     args = ap.parse_args()
     T = args.frames
 
@@ -96,15 +107,15 @@ def main() -> None:
     trace = fusion.run({}, dropout=mask, n_frames=T)
     # the bare work: one 5-way Dempster combination + its conflict over the same masses
     masses = [trace.sources[s].discount(1.0) for s in trace.source_names]
-    t_fusion = best(lambda: fusion.run({}, dropout=mask, n_frames=T), args.repeat)
-    t_combine = best(lambda: ev.combine(masses), args.repeat)
-    t_conflict = best(lambda: ev.conflict(masses), args.repeat)
+    t_fusion, t_combine, t_conflict = paired([lambda: fusion.run({}, dropout=mask, n_frames=T),
+                                              lambda: ev.combine(masses), lambda: ev.conflict(masses)],
+                                             args.repeat)
     t_bare = t_combine + t_conflict
 
     # the same fusion without recursion goes through the batch combine path
     plain = ev.Fusion(F, sensors + [context])
-    t_plain = best(lambda: plain.run({}, dropout=mask[:, :4], n_frames=T), args.repeat)
-    t_bare4 = best(lambda: (ev.combine(masses[:4]), ev.conflict(masses[:4])), args.repeat)
+    t_plain, t_bare4 = paired([lambda: plain.run({}, dropout=mask[:, :4], n_frames=T),
+                               lambda: (ev.combine(masses[:4]), ev.conflict(masses[:4]))], args.repeat)
 
     # a discounted recursion loops over time (not a target; reported for the record)
     Tl = min(T, 10_000)
@@ -133,10 +144,10 @@ def main() -> None:
             for j, s in enumerate(st_fusion.sources):
                 s.step(None, dropped=st_mask[t, j], state=state)
 
-    t_stream = best(stream_fusion, args.repeat) / Ts
-    t_sources = best(stream_sources, args.repeat) / Ts
-    t_step_combine = best(lambda: [(ev.combine([m[0] for m in masses]), ev.conflict([m[0] for m in masses]))
-                                   for _ in range(Ts)], args.repeat) / Ts
+    one = [m[0] for m in masses]
+    t_stream, t_sources, t_step_combine = (t / Ts for t in paired(
+        [stream_fusion, stream_sources, lambda: [(ev.combine(one), ev.conflict(one)) for _ in range(Ts)]],
+        args.repeat))
 
     rows = [
         ("batch, 5 sources (paper: 3 sensors + context + recursion), 100k frames",

@@ -37,6 +37,7 @@ References
 from __future__ import annotations
 
 import csv
+import functools
 import io
 import json
 import os
@@ -78,10 +79,14 @@ def _ordered_preds(g: nx.DiGraph, node: str) -> list[str]:
     return sorted(g.predecessors(node), key=lambda p: g.edges[p, node].get("position", 0))
 
 
-def _member(n: int) -> np.ndarray:
-    """``member[A, i] = 1`` if hypothesis ``i`` is in subset ``A``: ``(2**n, n)``."""
+@functools.lru_cache(maxsize=32)
+def _scores(n: int) -> tuple[np.ndarray, np.ndarray, list[int]]:
+    """Decision matrices for an n-frame: (membership / |A|, membership, singleton columns)."""
     idx = np.arange(1 << n)
-    return ((idx[:, None] >> np.arange(n)[None, :]) & 1).astype(np.float64)
+    member = ((idx[:, None] >> np.arange(n)[None, :]) & 1).astype(np.float64)
+    card = member.sum(axis=1)
+    card[0] = 1.0
+    return member / card[:, None], member, [1 << i for i in range(n)]
 
 
 def _decide(frame: Frame, values: np.ndarray, method: str) -> np.ndarray:
@@ -90,14 +95,11 @@ def _decide(frame: Frame, values: np.ndarray, method: str) -> np.ndarray:
     The pignistic argmax needs no renormalisation by ``1 - m(∅)`` (a positive
     factor), so it is one matrix product: ``Σ_{A ∋ ω} m(A) / |A|``.
     """
-    n = len(frame)
-    member = _member(n)
+    betp, member, singletons = _scores(len(frame))
     if method == "pignistic":
-        card = member.sum(axis=1)
-        card[0] = 1.0
-        score = values @ (member / card[:, None])
+        score = values @ betp
     elif method == "belief":
-        score = values[..., [1 << i for i in range(n)]]
+        score = values[..., singletons]
     else:
         score = values @ member
     out = np.asarray(np.argmax(score, axis=-1), dtype=np.int64)
@@ -566,6 +568,8 @@ class Fusion:
         self._output = next(n for n in self._order if self._graph.out_degree(n) == 0)
         self._recursive = [s.name for s in srcs if getattr(s, "recursive", False)]
         self._stream: dict[str, Any] | None = None
+        self._keys = {n: _ordered_preds(self._graph, n) for n in self._order}
+        self._labels = {n: self._inputs(n) for n in self._order}
 
     # -- topology ----------------------------------------------------------------
     def _build_graph(self, topology: Any, rule: str, rules: Mapping[str, Any]) -> nx.DiGraph:
@@ -764,7 +768,7 @@ class Fusion:
                  t0: int | None = 0) -> tuple[np.ndarray, np.ndarray | None]:
         """One combination node: (values, K of its conjunctive combination or None)."""
         from evidence._rules import combine
-        keys = _ordered_preds(self._graph, node)
+        keys = self._keys[node]
         rule = self._graph.nodes[node]["rule"]
         if rule in ("dempster", "conjunctive"):
             # the conjunctive rules are products of commonalities: one pass, K comes with it
@@ -772,7 +776,7 @@ class Fusion:
             for k in keys[1:]:
                 q = q * _commonality(masses[k])
             if rule == "dempster":
-                return _dempster_from_q(q, self._inputs(node), f"{where}, node {node!r}", t0)
+                return _dempster_from_q(q, self._labels[node], f"{where}, node {node!r}", t0)
             m = _from_commonality(q)
             m[..., 0] = 0.0
             np.maximum(m, 0.0, out=m)
@@ -780,7 +784,7 @@ class Fusion:
             m[..., 0] = K
             return m, K
         ms = [_wrap(self.frame, masses[k]) for k in keys]
-        return combine(ms, rule=rule, names=self._inputs(node)).values, None
+        return combine(ms, rule=rule, names=self._labels[node]).values, None
 
     def _discounted(self, name: str, values: np.ndarray) -> np.ndarray:
         r = self.discount.get(name, 1.0)
@@ -970,9 +974,15 @@ class Fusion:
         S0 = np.where((before >= 0)[..., None], S0, 0.0)
         W -= S0
         W += np.where(cont, c_log[..., None, :], 0.0)
-        last_zero = np.maximum.accumulate(np.where(zero, ar[:, None], -1), axis=-2)
-        Z = last_zero >= np.maximum(start, 0)[..., None]
-        Z |= cont & c_zero[..., None, :]
+        Z = cont & c_zero[..., None, :]
+        if np.any(zero):
+            all_zero = zero.all(axis=-2)
+            if np.array_equal(all_zero, zero.any(axis=-2)):
+                # every subset is zero throughout the block or never (e.g. q(Ω) of Bayesian masses)
+                Z |= all_zero[..., None, :]
+            else:
+                last_zero = np.maximum.accumulate(np.where(zero, ar[:, None], -1), axis=-2)
+                Z |= last_zero >= np.maximum(start, 0)[..., None]
         np.copyto(W, -np.inf, where=Z)
         mx = W.max(axis=-1, keepdims=True)
         dead = ~np.isfinite(mx[..., 0])
@@ -1082,9 +1092,15 @@ class Fusion:
         st = self._stream
         lead, t, L = st["lead"], st["t"], st["lengths"]
         inputs = {} if inputs is None else inputs
-        d = dropout_mask(None if dropped is None else (
-            {k: np.asarray(v)[..., None] for k, v in dropped.items()} if isinstance(dropped, Mapping)
-            else np.asarray(dropped)[..., None, :]), 1, self._names, lead)[..., 0, :]
+        n_src = len(self._names)
+        if dropped is None:
+            d = np.zeros(lead + (n_src,), dtype=bool)
+        elif isinstance(dropped, np.ndarray) and dropped.dtype == bool and dropped.shape == lead + (n_src,):
+            d = dropped
+        else:
+            d = dropout_mask({k: np.asarray(v)[..., None] for k, v in dropped.items()}
+                             if isinstance(dropped, Mapping) else np.asarray(dropped)[..., None, :],
+                             1, self._names, lead)[..., 0, :]
         if L is not None:
             d = d | (t >= L)[..., None]
         state = FusionState(t=t, lengths=L, previous=st["previous"], offset=0, batch_shape=lead)

@@ -292,12 +292,16 @@ def mask_values(values: np.ndarray, mask: np.ndarray | None) -> np.ndarray:
     ``batch_shape`` (or None). Returns a new array when something is masked,
     ``values`` itself otherwise.
     """
-    if mask is None or not np.any(mask):
+    if mask is None or mask is False:
         return values
-    size = values.shape[-1]
-    vacuous = np.zeros(size)
+    if not (mask.any() if isinstance(mask, np.ndarray) else np.any(mask)):
+        return values
+    mask = np.broadcast_to(np.asarray(mask), values.shape[:-1])
+    out = np.array(values, dtype=float, copy=True)  # NaN-safe, unlike a multiply by 0
+    vacuous = np.zeros(values.shape[-1])
     vacuous[-1] = 1.0
-    return np.where(np.asarray(mask)[..., None], vacuous, values)
+    out[mask] = vacuous
+    return out
 
 
 def _mass(frame: Frame, values: np.ndarray) -> Mass:
