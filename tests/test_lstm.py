@@ -592,3 +592,27 @@ def test_empty_segment_without_lengths_is_named(data):
     bad[3] = np.nan
     with pytest.raises(ValueError, match=r"segment\(s\) \[3\] with no finite frame"):
         _src().fit(bad, y)
+
+
+def test_three_sensor_fusion_batch_equals_streaming_with_dropout():
+    """The contracts the fusion engine relies on, end to end: per-sensor channels, masks, streaming."""
+    from evidence.fusion import Fusion
+
+    X, y, lengths, groups = _toy_segments(n=24, length=8, channels=6, seed=2)
+    sources = [LSTMSource(name, FRAME, hidden_size=8, max_epochs=4, seed=k, threads=1, channels=ch)
+               .fit(X, y, lengths=lengths, groups=groups)
+               for k, (name, ch) in enumerate((("myo", [0, 1]), ("epoc", [2, 3]), ("kinect", [4, 5])))]
+    fusion = Fusion(FRAME, sources, rule="dempster")
+    x = np.nan_to_num(X[:4])
+    inputs = {s.name: x for s in sources}
+    drop = np.random.default_rng(3).random((4, 8, 3)) < 0.3
+    batch = fusion.run(inputs, dropout=drop, lengths=lengths[:4])
+    stream = fusion.run_streaming(inputs, dropout=drop, lengths=lengths[:4])
+    np.testing.assert_allclose(stream.fused.values, batch.fused.values, rtol=0, atol=1e-12)
+    # a sensor dropped everywhere contributes nothing: the fusion of the other two
+    all_drop = np.zeros((4, 8, 3), bool)
+    all_drop[..., 2] = True
+    two = Fusion(FRAME, sources[:2], rule="dempster").run(
+        {s.name: x for s in sources[:2]}, lengths=lengths[:4])
+    np.testing.assert_allclose(fusion.run(inputs, dropout=all_drop, lengths=lengths[:4]).fused.values,
+                               two.fused.values, rtol=0, atol=1e-12)
