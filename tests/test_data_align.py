@@ -173,3 +173,19 @@ def test_push_errors_name_the_stream():
         al.push("Nope", np.zeros((1, 1)), [0.0])
     with pytest.raises(ValueError, match=r"stream 'Myo-EMG' must have shape \(2, 8\)"):
         al.push("Myo-EMG", np.zeros((2, 7)), [0.0, 0.1])
+
+
+def test_dropout_ignores_held_slow_channels_and_partial_is_flagged():
+    specs = [STREAMS["Epoc-EEG"], STREAMS["Epoc-Affective"], STREAMS["Kinect-Face"],
+             STREAMS["Kinect-Body"]]
+    al = FrameAligner(0.0, specs)
+    al.push("Epoc-EEG", np.ones((3, 14)), [0.01, 0.02, 0.03])         # frame 0 only
+    al.push("Epoc-Affective", np.full((1, 5), 0.4), [0.0])            # held for 1.25 s
+    al.push("Kinect-Body", np.zeros((4, 8)), [0.01, 0.06, 0.11, 0.16])  # every frame
+    al.push("Kinect-Face", np.zeros((1, 3)), [0.01])                  # frame 0 only
+    ch = al.pop_ready(0.2)
+    assert al.sensors == ("epoc", "kinect")
+    assert not np.isnan(ch.frames[:, 14:19]).any()                    # affective held
+    assert ch.dropout[:, 0].tolist() == [False, True, True, True]     # EEG gone = epoc gone
+    assert ch.dropout[:, 1].tolist() == [False] * 4
+    assert ch.partial[:, 1].tolist() == [False, True, True, True]     # face lost, body on

@@ -21,9 +21,10 @@ slow        last      2 Hz affective scores: hold the latest sample, at most
 ==========  ========  ============================================================
 
 A frame where a channel's stream delivered no sample is NaN in that channel
-(``missing``); a sensor whose channels are all missing in a frame is a recorded
-dropout (``dropout``, shape ``(T, n_sensors)``), which the fusion turns into the
-vacuous mass.
+(``missing``); a sensor whose channels are all missing in a frame (slow channels,
+which only hold an older value, not counted) is a recorded dropout (``dropout``,
+shape ``(T, n_sensors)``), which the fusion turns into the vacuous mass; a
+sensor with some channels missing is ``partial``.
 
 The same code serves replay and live: :class:`FrameAligner` takes samples as
 they come (:meth:`FrameAligner.push`) and hands out the frames that are complete
@@ -76,7 +77,11 @@ class FrameChunk:
         NaN where the channel's stream delivered nothing.
     missing : ndarray, shape (k, C), bool
     dropout : ndarray, shape (k, S), bool
-        True where every channel of the sensor is missing.
+        True where the sensor delivered nothing: every channel missing, not
+        counting slow channels that only hold an older value.
+    partial : ndarray, shape (k, S), bool
+        True where some, not all, of those channels are missing (e.g. Kinect
+        face tracking lost while body and audio continue).
     """
 
     index: np.ndarray
@@ -84,6 +89,7 @@ class FrameChunk:
     frames: np.ndarray
     missing: np.ndarray
     dropout: np.ndarray
+    partial: np.ndarray
 
 
 class _StreamState:
@@ -135,7 +141,12 @@ class FrameAligner:
             self._states[s.name] = _StreamState(s, np.arange(off, off + s.channel_count))
             off += s.channel_count
         sens = np.array([c.split(".", 1)[0] for c in self.channels])
-        self._sensor_cols = [np.flatnonzero(sens == s) for s in self.sensors]
+        slow = np.array([k == "slow" for s in specs for k in s.kinds], dtype=bool)
+        # a held slow value is not a delivery: dropout looks at the sensor's other channels
+        self._sensor_cols = []
+        for s in self.sensors:
+            cols = np.flatnonzero((sens == s) & ~slow)
+            self._sensor_cols.append(cols if cols.size else np.flatnonzero(sens == s))
         self.next_frame = 0
 
     def __repr__(self) -> str:
@@ -203,11 +214,15 @@ class FrameAligner:
             self._aggregate(st, k0, k1, out)
         self.next_frame = k1
         missing = np.isnan(out)
-        dropout = np.stack([missing[:, c].all(axis=1) for c in self._sensor_cols], axis=1) \
-            if self._sensor_cols else np.zeros((k, 0), bool)
+        S = len(self._sensor_cols)
+        dropout = np.zeros((k, S), bool)
+        partial = np.zeros((k, S), bool)
+        for i, c in enumerate(self._sensor_cols):
+            dropout[:, i] = missing[:, c].all(axis=1)
+            partial[:, i] = missing[:, c].any(axis=1) & ~dropout[:, i]
         idx = np.arange(k0, k1, dtype=np.int64)
         return FrameChunk(idx, self.start + idx / self.rate, out.astype(np.float32), missing,
-                          dropout)
+                          dropout, partial)
 
     def _aggregate(self, st: _StreamState, k0: int, k1: int, out: np.ndarray) -> None:
         if st.ts:
@@ -351,6 +366,8 @@ class Aligned:
     missing : ndarray, shape (T, C), bool
     dropout : ndarray, shape (T, S), bool
         True where the sensor delivered nothing in the frame.
+    partial : ndarray, shape (T, S), bool
+        True where some of the sensor's channels are missing (not all).
     labels : ndarray, shape (T,), int8
         1 requesting, 0 operating, -1 unlabelled (index into ``STATES``).
     instrument : ndarray, shape (T,), str
@@ -370,6 +387,7 @@ class Aligned:
     sensor_names: tuple[str, ...]
     missing: np.ndarray
     dropout: np.ndarray
+    partial: np.ndarray
     labels: np.ndarray
     instrument: np.ndarray
     event: np.ndarray
@@ -432,6 +450,7 @@ def align(recording: Recording, rate: float = FRAME_RATE) -> Aligned:
     return Aligned(frames=ch.frames, times=np.arange(T) / rate, channels=al.channels,
                    sensors=tuple(c.split(".", 1)[0] for c in al.channels),
                    sensor_names=al.sensors, missing=ch.missing, dropout=ch.dropout,
+                   partial=ch.partial,
                    labels=labels, instrument=instrument.astype(str), event=event, events=ev,
                    rate=rate, late=al.late)
 

@@ -179,6 +179,8 @@ class SimulatorParams:
     kinect_body_loss_rate: float = 0.5
     kinect_body_loss_at_delivery: float = 0.15  # nurse's arm occludes the surgeon
     kinect_face_loss_rate: float = 1.0
+    kinect_loss_rate: float = 0.15        # whole Kinect (USB bandwidth / SDK restart), ~1.5 s
+    kinect_loss_mean_s: float = 1.5
 
     def key(self) -> str:
         """A short hash of the version and every parameter (the cache key)."""
@@ -593,8 +595,12 @@ def _render(tr: _Trial, style: SubjectStyle, L: dict[str, np.ndarray], trial: in
     face_loss = [(a, a + rng.uniform(0.3, 2.0)) for a, _ in _losses(
         rng, dur, p.kinect_face_loss_rate, 1.0)]
     dropouts += [("myo", a, b) for a, b in myo_loss] + [("epoc", a, b) for a, b in epoc_loss]
+    kinect_loss = _losses(rng, dur, p.kinect_loss_rate, p.kinect_loss_mean_s)
     dropouts += [("kinect_body", a, b) for a, b in body_loss]
     dropouts += [("kinect_face", a, b) for a, b in face_loss]
+    dropouts += [("kinect", a, b) for a, b in kinect_loss]
+    body_loss += kinect_loss
+    face_loss += kinect_loss
 
     # --- device clocks: offset(t) = o + d t; device time = true time - offset
     clocks = {}
@@ -723,7 +729,7 @@ def _render(tr: _Trial, style: SubjectStyle, L: dict[str, np.ndarray], trial: in
     noise = rng.normal(0, p.kinect_hand_noise, (len(t_body), 6))
     emit("Kinect-Body", t_body, np.hstack([lean, left, right]) + np.hstack([np.zeros((len(t_body),
                                                                                       2)), noise]))
-    t_aud = times(STREAMS["Kinect-Audio"], [])
+    t_aud = times(STREAMS["Kinect-Audio"], kinect_loss)
     aud = (p.kinect_audio_floor * (1 + 0.3 * rng.standard_normal(len(t_aud)))
            + _interp(L["speech"], t_aud) + _interp(L["other"], t_aud))
     emit("Kinect-Audio", t_aud, np.clip(aud, 0, 1))
