@@ -968,7 +968,13 @@ class LSTMSource(EvidenceSource):
         except (KeyError, TypeError, ValueError) as exc:
             raise ModelFileError(config_path, f"incomplete or invalid config "
                                  f"({type(exc).__name__}: {exc})") from None
-        src = cls(**params)
+        try:
+            src = cls(**params)
+        except (TypeError, ValueError) as exc:
+            if device is None and "CUDA is not available" in str(exc):
+                raise  # a model saved on a GPU machine: the message says to pass device='cpu'
+            raise ModelFileError(config_path, f"its parameters do not make an LSTMSource "
+                                 f"({type(exc).__name__}: {exc})") from None
         if n_cls != src.n_classes:
             raise ModelFileError(config_path, f"n_classes is {n_cls} but the frame has "
                                  f"{src.n_classes} hypotheses")

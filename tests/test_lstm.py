@@ -616,3 +616,20 @@ def test_three_sensor_fusion_batch_equals_streaming_with_dropout():
         {s.name: x for s in sources[:2]}, lengths=lengths[:4])
     np.testing.assert_allclose(fusion.run(inputs, dropout=all_drop, lengths=lengths[:4]).fused.values,
                                two.fused.values, rtol=0, atol=1e-12)
+
+
+def test_load_rejects_config_parameters_it_cannot_use(fitted, tmp_path):
+    cfg = fitted.save(tmp_path / "d")
+    good = json.loads(cfg.read_text())
+    for change in ({"hidden_size": -3}, {"no_such_parameter": 1}):
+        bad = copy.deepcopy(good)
+        bad["params"].update(change)
+        cfg.write_text(json.dumps(bad))
+        with pytest.raises(ModelFileError, match=r"lstm.json': its parameters do not make an LSTMSource"):
+            LSTMSource.load(cfg)
+
+
+def test_load_overrides_device_and_threads(fitted, tmp_path):
+    cfg = fitted.save(tmp_path / "d")
+    back = LSTMSource.load(cfg, device="cpu", threads=2)
+    assert back.threads == 2 and back.device == "cpu"
