@@ -1,0 +1,1097 @@
+"""Live fusion over Lab Streaming Layer: sensor streams in, one belief per 20 Hz frame out.
+
+``earlyturn live --models DIR`` is the operating-room component of the paper's
+system (Zhou & Wachs, section III): it resolves one LSL inlet per device stream
+of the three sensors (:data:`~earlyturn.data.channels.STREAMS`), cuts 20 Hz
+frames *by timestamp* with the recordings' own :class:`~earlyturn.data.align.FrameAligner`
+(so that live equals replay), runs the streaming ``step`` of every feature
+pipeline, every per-sensor LSTM and the fusion, and publishes one sample per
+frame on an LSL outlet that the robot reads (``docs/live.md``).
+
+Two layers, so that the logic is testable without a network:
+
+- :class:`LiveFusion` is the engine. It is given samples (``push``) and the
+  time (``poll``) and hands out :class:`LiveFrame` results. It knows nothing of
+  LSL.
+- :class:`LiveSession` owns the LSL inlets and the outlet, moves samples from
+  the one to the engine and results from the engine to the other, and can
+  record what it received and decided to XDF.
+
+The stream simulator that plays a recording out as the sensors would is in
+:mod:`earlyturn.live_sim`.
+
+Latency and lateness policy
+---------------------------
+All times are on the *session clock*: the LSL clock (``pylsl.local_clock``) of
+this machine, or, when the streams come from ``earlyturn stream-sim --speed X``
+(which says so in the stream headers), that clock run X times faster from the
+session start. Frame ``k`` covers ``[start + k/20, start + (k+1)/20)``; its end
+is ``e_k``. Frame ``k`` is emitted, in order and exactly once, at the first
+poll where
+
+1. the clock has passed ``e_k`` (a frame never goes out before it ends), and
+2. either every *holding* stream has delivered a sample stamped at or after
+   ``e_k`` (its data for the frame is complete: emitted "by data"), or the
+   clock has passed ``e_k + grace`` (emitted "by deadline", default grace
+   50 ms, the one-frame budget).
+
+A holding stream is a connected stream with a frame rate of its own; the 2 Hz
+affective stream, which the aligner holds (``slow``), never holds a frame. A
+stream is *connected* while its last chunk arrived no longer than ``timeout``
+seconds ago (user-set, default 0.5 s). A sensor whose streams all stopped
+sending (stall, disconnect) thus delays frames by at most ``grace`` until the
+timeout, and then none at all; its frames have no data and contribute the
+vacuous mass (the fusion's dropout), the output says ``present = 0`` and
+``connected = 0``, and when its samples come back the sensor is used again.
+
+Samples are placed by their timestamps, not by arrival: a chunk may come in any
+order, and so may the samples in it. A sample stamped inside a frame that was
+already emitted is *late*: it is dropped and counted (:attr:`LiveFusion.late`);
+a frame, once emitted, never changes. Backward jumps of a stream's timestamps
+are counted (:attr:`LiveFusion.non_monotonic`) and otherwise handled by the
+same rule. Samples with a non-finite timestamp are dropped and counted
+(:attr:`LiveFusion.invalid`); non-finite values make that channel missing in
+the frame, as in a recording. No frame is ever skipped: a stretch with no data
+at all still gives one (vacuous) output per frame.
+
+Equal to replay
+---------------
+Per frame the engine does what :func:`earlyturn.replay.replay` does over a
+whole recording: hold each channel's last value over gaps (leading gaps 0),
+featurise with the saved pipelines (their streaming ``step`` equals their batch
+``transform``), and fuse with the sensors dropped on frames without data; the
+context and the temporal recursion restart every ``window`` frames (the
+expected segment length of the manifest). Given the same samples, live and
+replay give the same beliefs (tested on loopback with the simulator).
+
+Examples
+--------
+The engine alone, on samples given by hand (``model`` is a
+:class:`~earlyturn.experiments.FusionModel`)::
+
+    engine = LiveFusion(model, start=0.0)
+    engine.push("Myo-EMG", emg, emg_times, now=0.2)
+    for frame in engine.poll(now=0.2):
+        print(frame.index, frame.belief, frame.present)
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import socket
+import sys
+import threading
+import time
+import tomllib
+import uuid
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from earlyturn.data.align import FRAME_RATE, FrameAligner, hold_fill
+from earlyturn.data.channels import STREAM_ORDER, STREAMS, StreamSpec
+
+__all__ = [
+    "LOOPBACK_CONFIG", "OUTPUT_NAME", "LiveError", "import_pylsl", "StreamSelector",
+    "LiveConfig", "LiveFrame", "LiveFusion", "LiveSession", "LiveSummary", "select_channels",
+    "output_labels", "stream_labels",
+]
+
+#: The loopback-only LSL configuration shipped with the package (the default of the CLI).
+LOOPBACK_CONFIG: Path = Path(__file__).with_name("lsl_api.cfg")
+
+#: Default name of the belief outlet.
+OUTPUT_NAME: str = "earlyturn-belief"
+
+#: Header key (``desc/earlyturn``) where the stream simulator announces its session.
+SIM_DESC: str = "earlyturn"
+
+
+class LiveError(ValueError):
+    """The live path cannot run: a stream that does not match its spec, a bad option.
+
+    Raised for what a user can fix (stream names, channel labels, config file);
+    a stream that misbehaves while running (stalls, late or non-monotonic
+    samples) is handled and counted instead (module docstring).
+    """
+
+
+# ----------------------------------------------------------------------------- pylsl
+
+def import_pylsl(config: str | os.PathLike | None = None) -> Any:
+    """Import :mod:`pylsl` with its configuration file set first.
+
+    liblsl reads ``LSLAPICFG`` once, when the library is first used, so the
+    variable must be set before the first ``import pylsl`` of the process.
+
+    Parameters
+    ----------
+    config : path, optional
+        An ``lsl_api.cfg``. Default: ``LSLAPICFG`` if the environment sets it,
+        else :data:`LOOPBACK_CONFIG` (nothing leaves 127.0.0.1).
+
+    Returns
+    -------
+    module
+        :mod:`pylsl`.
+
+    Raises
+    ------
+    LiveError
+        If the file does not exist, or pylsl was already imported under
+        another configuration.
+    """
+    if config is not None:
+        path = Path(config)
+        if not path.is_file():
+            raise LiveError(f"The lsl_config parameter of earlyturn.live must be an existing "
+                            f"lsl_api.cfg file; got {str(path)!r} instead.")
+        want = str(path.resolve())
+    else:
+        want = os.environ.get("LSLAPICFG") or str(LOOPBACK_CONFIG)
+    if "pylsl" in sys.modules:
+        have = os.environ.get("LSLAPICFG")
+        if config is not None and (have is None or Path(have).resolve() != Path(want)):
+            raise LiveError(f"pylsl was already imported in this process with LSLAPICFG="
+                            f"{have!r}; the lsl_config {want!r} can only take effect before "
+                            f"the first import of pylsl.")
+        return sys.modules["pylsl"]
+    os.environ["LSLAPICFG"] = want
+    import pylsl
+
+    return pylsl
+
+
+def stream_labels(info: Any) -> tuple[str, ...]:
+    """Channel labels of an LSL stream header (``desc/channels/channel/label``); ``()`` if none."""
+    ch = info.desc().child("channels").child("channel")
+    out = []
+    while not ch.empty():
+        out.append(ch.child_value("label"))
+        ch = ch.next_sibling()
+    return tuple(out)
+
+
+# ----------------------------------------------------------------------------- selection
+
+@dataclass(frozen=True)
+class StreamSelector:
+    """How to find one device stream on the network and which of its channels to take.
+
+    Parameters
+    ----------
+    stream : str
+        The spec stream it provides, a key of :data:`~earlyturn.data.channels.STREAMS`.
+    name : str, optional
+        LSL stream name to resolve; default the spec's name (e.g. ``"Epoc-EEG"``).
+    type : str, optional
+        LSL content type to resolve instead of (or with) the name, e.g. ``"EEG"``.
+    source_id : str, optional
+        Also require this source id (to tell apart two devices of one type).
+    labels : sequence of str, optional
+        The stream's labels of the spec's channels, in spec order, when the
+        device names them otherwise (e.g. ``"EEG.AF3"`` for ``"AF3"``).
+        Default: the spec's labels.
+    """
+
+    stream: str
+    name: str | None = None
+    type: str | None = None
+    source_id: str | None = None
+    labels: tuple[str, ...] | None = None
+
+    def __post_init__(self) -> None:
+        if self.stream not in STREAMS:
+            raise LiveError(f"The stream parameter of StreamSelector must be one of "
+                            f"{list(STREAM_ORDER)}; got {self.stream!r} instead.")
+        if self.labels is not None:
+            labels = tuple(str(x) for x in self.labels)
+            n = STREAMS[self.stream].channel_count
+            if len(labels) != n:
+                raise LiveError(f"The labels parameter of StreamSelector({self.stream!r}) must "
+                                f"name {n} channels (one per spec channel "
+                                f"{STREAMS[self.stream].labels}); got {len(labels)} instead.")
+            object.__setattr__(self, "labels", labels)
+        for k in ("name", "type", "source_id"):
+            v = getattr(self, k)
+            if v is not None and ("'" in str(v) or not str(v)):
+                raise LiveError(f"The {k} parameter of StreamSelector({self.stream!r}) must be a "
+                                f"non-empty string without quotes; got {v!r} instead.")
+
+    @property
+    def spec(self) -> StreamSpec:
+        return STREAMS[self.stream]
+
+    @property
+    def wanted(self) -> tuple[str, ...]:
+        """The stream labels to pick, in spec order."""
+        return self.labels if self.labels is not None else self.spec.labels
+
+    def predicate(self) -> str:
+        """The XPath predicate for :func:`pylsl.resolve_bypred`."""
+        parts = []
+        if self.type is not None:
+            parts.append(f"type='{self.type}'")
+        if self.name is not None or self.type is None:
+            parts.append(f"name='{self.name or self.spec.name}'")
+        if self.source_id is not None:
+            parts.append(f"source_id='{self.source_id}'")
+        return " and ".join(parts)
+
+
+def select_channels(selector: StreamSelector, labels: Sequence[str], channel_count: int
+                    ) -> np.ndarray:
+    """Columns of an LSL stream that give the spec's channels, in spec order.
+
+    Parameters
+    ----------
+    selector : StreamSelector
+    labels : sequence of str, shape (channel_count,) or ()
+        The labels in the stream's header; ``()`` when it has none.
+    channel_count : int
+        The stream's channel count.
+
+    Returns
+    -------
+    ndarray of int, shape (C_spec,)
+
+    Raises
+    ------
+    LiveError
+        A labelled stream that lacks some labels (or has one twice), or an
+        unlabelled stream whose channel count is not the spec's.
+
+    Examples
+    --------
+    >>> sel = StreamSelector("Kinect-Face")
+    >>> select_channels(sel, ("x", "face_yaw", "face_roll", "face_pitch"), 4).tolist()
+    [2, 3, 1]
+    >>> select_channels(sel, (), 3).tolist()
+    [0, 1, 2]
+    """
+    spec, wanted = selector.spec, selector.wanted
+    labels = tuple(str(x) for x in labels)
+    if labels and any(labels):
+        if len(labels) != channel_count:
+            raise LiveError(f"The LSL stream for {spec.name!r} declares {channel_count} channels "
+                            f"but labels {len(labels)}; its header is malformed.")
+        missing = [w for w in wanted if w not in labels]
+        if missing:
+            raise LiveError(f"The LSL stream for {spec.name!r} lacks the channel labels "
+                            f"{missing}; expected {list(wanted)} among its labels, got "
+                            f"{list(labels)} instead.")
+        twice = sorted({w for w in wanted if labels.count(w) > 1})
+        if twice:
+            raise LiveError(f"The LSL stream for {spec.name!r} has the channel labels {twice} "
+                            f"more than once; cannot tell which to take.")
+        return np.array([labels.index(w) for w in wanted], dtype=np.int64)
+    if channel_count != spec.channel_count:
+        raise LiveError(f"The LSL stream for {spec.name!r} has no channel labels and "
+                        f"{channel_count} channels; expected exactly {spec.channel_count} "
+                        f"channels {list(spec.labels)} (or labels to pick them by).")
+    return np.arange(channel_count, dtype=np.int64)
+
+
+# ----------------------------------------------------------------------------- config
+
+@dataclass(frozen=True)
+class LiveConfig:
+    """Options of a live session (the ``[live]`` table of ``--config FILE.toml``).
+
+    Parameters
+    ----------
+    timeout : float
+        Seconds without a chunk after which a stream counts as disconnected and
+        stops holding frames (module docstring). Default 0.5.
+    grace : float
+        Seconds after a frame's end that a connected stream may take to
+        deliver its samples before the frame is emitted without them.
+        Default 0.05 (one frame).
+    resolve_timeout : float
+        Seconds to wait for the streams at start; the ones not found by then
+        are dropped and looked for again while running. Default 5.
+    window : int, optional
+        Frames after which the context and the recursion restart; default the
+        model's expected segment length (as replay).
+    output_name, output_source_id : str
+        The belief outlet. ``output_source_id`` default: ``output_name`` plus
+        the host name.
+    streams : mapping of str to StreamSelector
+        Per spec stream, how to find it; missing entries resolve by the spec's name.
+
+    Examples
+    --------
+    The TOML file::
+
+        [live]
+        timeout = 1.0
+        grace = 0.05
+
+        [live.streams.Epoc-EEG]        # an EmotivPRO stream with extra channels
+        type = "EEG"
+        labels = ["EEG.AF3", "EEG.F7", ...]   # the 14 wanted, in spec order
+    """
+
+    timeout: float = 0.5
+    grace: float = 0.05
+    resolve_timeout: float = 5.0
+    window: int | None = None
+    output_name: str = OUTPUT_NAME
+    output_source_id: str | None = None
+    streams: Mapping[str, StreamSelector] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        for k in ("timeout", "grace", "resolve_timeout"):
+            v = getattr(self, k)
+            if not isinstance(v, int | float) or isinstance(v, bool) or not math.isfinite(v) \
+                    or v < 0 or (k == "timeout" and v == 0):
+                raise LiveError(f"The {k} parameter of LiveConfig must be a "
+                                f"{'positive' if k == 'timeout' else 'non-negative'} number of "
+                                f"seconds; got {v!r} instead.")
+        if self.window is not None and (not isinstance(self.window, int) or self.window < 1):
+            raise LiveError(f"The window parameter of LiveConfig must be a positive number of "
+                            f"frames; got {self.window!r} instead.")
+        streams = {}
+        for k, v in dict(self.streams).items():
+            if not isinstance(v, StreamSelector) or v.stream != k:
+                raise LiveError(f"The streams parameter of LiveConfig must map each spec stream "
+                                f"name to its StreamSelector; got {k!r}: {v!r} instead.")
+            streams[k] = v
+        object.__setattr__(self, "streams", streams)
+
+    def selector(self, stream: str) -> StreamSelector:
+        """The selector of a spec stream (default: by the spec's name)."""
+        return self.streams.get(stream) or StreamSelector(stream)
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], where: str = "the live config") -> LiveConfig:
+        """Build from the ``[live]`` table (a dict); unknown keys are errors."""
+        d = dict(d)
+        known = {"timeout", "grace", "resolve_timeout", "window", "output_name",
+                 "output_source_id", "streams"}
+        bad = sorted(set(d) - known)
+        if bad:
+            raise LiveError(f"The [live] table of {where} has unknown keys {bad}; expected "
+                            f"some of {sorted(known)}.")
+        raw = d.pop("streams", {}) or {}
+        if not isinstance(raw, Mapping):
+            raise LiveError(f"[live.streams] of {where} must be a table of stream tables; got "
+                            f"{raw!r} instead.")
+        sels = {}
+        for name, t in raw.items():
+            if not isinstance(t, Mapping):
+                raise LiveError(f"[live.streams.{name}] of {where} must be a table; got {t!r}.")
+            extra = sorted(set(t) - {"name", "type", "source_id", "labels"})
+            if extra:
+                raise LiveError(f"[live.streams.{name}] of {where} has unknown keys {extra}; "
+                                f"expected some of ['labels', 'name', 'source_id', 'type'].")
+            labels = t.get("labels")
+            sels[name] = StreamSelector(name, t.get("name"), t.get("type"), t.get("source_id"),
+                                        None if labels is None else tuple(labels))
+        return cls(streams=sels, **d)
+
+    @classmethod
+    def from_toml(cls, path: str | os.PathLike) -> LiveConfig:
+        """Read the ``[live]`` table of a TOML file (the whole file if it has none)."""
+        path = Path(path)
+        try:
+            doc = tomllib.loads(path.read_text(encoding="utf-8"))
+        except OSError as exc:
+            raise LiveError(f"The config parameter of earlyturn live must be a readable TOML "
+                            f"file; {path}: {exc.strerror}.") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise LiveError(f"The live config {path} is not valid TOML: {exc}.") from None
+        return cls.from_dict(doc.get("live", doc), where=str(path))
+
+    def with_suffix(self, suffix: str) -> LiveConfig:
+        """Every stream resolved by ``spec name + suffix`` (the simulator's ``--suffix``)."""
+        sels = {n: replace(self.selector(n), name=(self.selector(n).name or n) + suffix)
+                for n in STREAM_ORDER}
+        return replace(self, streams=sels)
+
+
+# ----------------------------------------------------------------------------- the engine
+
+@dataclass(frozen=True)
+class LiveFrame:
+    """The fused result of one 20 Hz frame, as published.
+
+    Attributes
+    ----------
+    index : int
+        Frame number from the session start.
+    time : float
+        Frame start in seconds from the session start (``index / rate``).
+    belief, plausibility : dict of str to float
+        bel and pl of each hypothesis.
+    conflict : float
+        Conflict K of the frame's combination.
+    decision : int
+        Pignistic arg-max (label index; -1 when the fused mass is vacuous).
+    present : dict of str to bool
+        Per sensor: had data in the frame and took part in the fusion.
+    connected : dict of str to bool
+        Per sensor: some stream of it delivered within ``timeout`` at emission.
+    by : str
+        ``"data"`` (every holding stream had passed the frame's end) or
+        ``"deadline"`` (``grace`` ran out).
+    emitted : float
+        Session-clock time of emission.
+    """
+
+    index: int
+    time: float
+    belief: dict[str, float]
+    plausibility: dict[str, float]
+    conflict: float
+    decision: int
+    present: dict[str, bool]
+    connected: dict[str, bool]
+    by: str
+    emitted: float
+
+    def __repr__(self) -> str:
+        h = list(self.belief)[-1]
+        gone = [s for s, p in self.present.items() if not p]
+        return (f"LiveFrame({self.index}, t={self.time:.2f} s, bel({h})={self.belief[h]:.3f}, "
+                f"pl={self.plausibility[h]:.3f}, K={self.conflict:.3f}, decision={self.decision}"
+                f"{', dropped ' + '+'.join(gone) if gone else ''})")
+
+
+class _Feed:
+    __slots__ = ("spec", "holds", "last_ts", "last_seen", "non_monotonic", "invalid", "samples")
+
+    def __init__(self, spec: StreamSpec) -> None:
+        self.spec = spec
+        self.holds = "slow" not in spec.kinds
+        self.last_ts = -np.inf       # highest timestamp received
+        self.last_seen = -np.inf     # session-clock time of the last chunk
+        self.non_monotonic = 0
+        self.invalid = 0
+        self.samples = 0
+
+
+class LiveFusion:
+    """Live framing, featurisation and fusion of pushed samples; no networking.
+
+    Parameters
+    ----------
+    model : FusionModel or path
+        A fitted :class:`~earlyturn.experiments.FusionModel`, or the directory
+        that :meth:`~earlyturn.experiments.FusionModel.save` wrote (loaded with
+        :func:`~earlyturn.experiments.load_fusion_model`, as replay does).
+    start : float
+        Session-clock time where frame 0 begins.
+    timeout, grace : float
+        See the module docstring and :class:`LiveConfig`.
+    window : int, optional
+        Frames after which the context and the recursion restart (default the
+        model's expected segment length, as replay).
+
+    Attributes
+    ----------
+    streams : tuple of str
+        The spec streams fed: every stream of the model's sensors.
+    sensors : list of str
+        The model's sensors, the order of the flags in the output.
+    """
+
+    def __init__(self, model: Any, start: float, *, timeout: float = 0.5, grace: float = 0.05,
+                 window: int | None = None) -> None:
+        from earlyturn.experiments import load_fusion_model
+
+        if isinstance(model, str | os.PathLike):
+            model = load_fusion_model(model)
+        cfg = LiveConfig(timeout=timeout, grace=grace, window=window)  # validates
+        self.model = model
+        self.timeout, self.grace = float(cfg.timeout), float(cfg.grace)
+        self.sensors: list[str] = list(model.sensors_)
+        self.hypotheses: list[str] = [str(h) for h in model.frame_]
+        self.rate = float(getattr(model, "frame_rate_", FRAME_RATE) or FRAME_RATE)
+        self.streams: tuple[str, ...] = tuple(n for n in STREAM_ORDER
+                                              if STREAMS[n].sensor in self.sensors)
+        self.aligner = FrameAligner(start, [STREAMS[n] for n in self.streams], rate=self.rate)
+        self.start = float(start)
+        chans = list(self.aligner.channels)
+        self._cols: dict[str, np.ndarray] = {}
+        for s in self.sensors:
+            need = [str(c) for c in model.pipelines_[s].channels_in_]
+            lost = [c for c in need if c not in chans]
+            if lost:
+                raise LiveError(f"The {s!r} model reads channels {lost} that no stream of the "
+                                f"spec carries; the live streams give {chans}.")
+            self._cols[s] = np.array([chans.index(c) for c in need], dtype=np.int64)
+        self._sensor_col = [list(self.aligner.sensors).index(s) for s in self.sensors]
+        self.window = int(round(window or model.expected_length_))
+        self.fusion = model.fusion(expected_length=self.window)
+        self._n_extra = len(self.fusion.sources) - len(self.sensors)
+        for s in self.sensors:
+            model.pipelines_[s].reset(())
+        self._held: np.ndarray | None = None
+        self._feeds = {n: _Feed(STREAMS[n]) for n in self.streams}
+        self.n_emitted = 0
+        self.n_deadline = 0
+
+    def __repr__(self) -> str:
+        return (f"LiveFusion(sensors={self.sensors}, start={self.start:.3f}, rate={self.rate:g}, "
+                f"window={self.window}, timeout={self.timeout:g}, grace={self.grace:g}, "
+                f"emitted={self.n_emitted})")
+
+    # -- counters -------------------------------------------------------------------------
+    @property
+    def late(self) -> dict[str, int]:
+        """Per stream, samples dropped because their frame had been emitted."""
+        return dict(self.aligner.late)
+
+    @property
+    def non_monotonic(self) -> dict[str, int]:
+        """Per stream, samples stamped before an earlier-received one."""
+        return {n: f.non_monotonic for n, f in self._feeds.items()}
+
+    @property
+    def invalid(self) -> dict[str, int]:
+        """Per stream, samples dropped for a non-finite timestamp."""
+        return {n: f.invalid for n, f in self._feeds.items()}
+
+    @property
+    def received(self) -> dict[str, int]:
+        """Per stream, samples received (valid timestamps)."""
+        return {n: f.samples for n, f in self._feeds.items()}
+
+    @property
+    def next_frame(self) -> int:
+        return self.aligner.next_frame
+
+    def frame_end(self, k: int) -> float:
+        """Session-clock end of frame ``k``."""
+        return self.start + (k + 1) / self.rate
+
+    def connected(self, stream: str, now: float) -> bool:
+        """Whether ``stream`` delivered a chunk within ``timeout`` before ``now``."""
+        return now - self._feeds[stream].last_seen <= self.timeout
+
+    # -- input ----------------------------------------------------------------------------
+    def push(self, stream: str, samples: Any, timestamps: Any, now: float) -> None:
+        """Add a chunk of one stream (channels already in spec order).
+
+        Parameters
+        ----------
+        stream : str
+            One of :attr:`streams`.
+        samples : array-like, shape (n, C_spec)
+        timestamps : array-like, shape (n,)
+            Session-clock seconds; any order.
+        now : float
+            Session-clock arrival time of the chunk.
+
+        Raises
+        ------
+        LiveError
+            Unknown stream, or samples of the wrong shape.
+        """
+        feed = self._feeds.get(stream)
+        if feed is None:
+            raise LiveError(f"The stream parameter of LiveFusion.push must be one of "
+                            f"{list(self.streams)}; got {stream!r} instead.")
+        ts = np.atleast_1d(np.asarray(timestamps, dtype=np.float64))
+        v = np.asarray(samples, dtype=np.float64)
+        if v.ndim == 1 and ts.shape[0] == 1:
+            v = v[None, :]
+        if v.ndim != 2 or ts.ndim != 1 or v.shape != (ts.shape[0], feed.spec.channel_count):
+            raise LiveError(f"The samples of stream {stream!r} given to LiveFusion.push must "
+                            f"have shape ({ts.shape[0]}, {feed.spec.channel_count}); got "
+                            f"{v.shape} instead.")
+        feed.last_seen = max(feed.last_seen, float(now))
+        ok = np.isfinite(ts)
+        if not ok.all():
+            feed.invalid += int((~ok).sum())
+            ts, v = ts[ok], v[ok]
+        if not len(ts):
+            return
+        prev = np.concatenate([[feed.last_ts], np.maximum.accumulate(ts)[:-1]])
+        feed.non_monotonic += int((ts < prev).sum())
+        feed.last_ts = max(feed.last_ts, float(ts.max()))
+        feed.samples += len(ts)
+        self.aligner.push(stream, v, ts)
+
+    # -- output ---------------------------------------------------------------------------
+    def _ready(self, now: float) -> tuple[int, int]:
+        """How many frames may go out now: by data, and in all (by data or deadline)."""
+        k0 = self.aligner.next_frame
+        ended = self.aligner.ready_frames(now)
+        if ended <= k0:
+            return 0, 0
+        holding = [f for n, f in self._feeds.items() if f.holds and self.connected(n, now)]
+        if holding:
+            mark = min(f.last_ts for f in holding)
+            by_data = self.aligner.ready_frames(mark)
+        else:
+            by_data = ended
+        by_deadline = self.aligner.ready_frames(now - self.grace)
+        n_data = max(0, min(by_data, ended) - k0)
+        n_all = max(n_data, max(0, min(by_deadline, ended) - k0))
+        return n_data, n_all
+
+    def poll(self, now: float) -> list[LiveFrame]:
+        """Emit every frame that is ready at session time ``now`` (module docstring).
+
+        Returns
+        -------
+        list of LiveFrame
+            In frame order, consecutive, possibly empty.
+        """
+        n_data, n_all = self._ready(now)
+        if n_all == 0:
+            return []
+        k0 = self.aligner.next_frame
+        chunk = self.aligner.pop_ready(self.start + (k0 + n_all) / self.rate)
+        conn = {s: any(self.connected(n, now) for n in self.streams if STREAMS[n].sensor == s)
+                for s in self.sensors}
+        filled, self._held = hold_fill(chunk.frames, self._held)
+        filled = np.nan_to_num(filled, nan=0.0)
+        out = []
+        for j in range(len(chunk.index)):
+            k = int(chunk.index[j])
+            if k % self.window == 0:
+                self.fusion.reset(())
+            drop = chunk.dropout[j, self._sensor_col]
+            inputs = {s: self.model.pipelines_[s].step(filled[j, self._cols[s]])
+                      for s in self.sensors}
+            dropped = np.concatenate([drop, np.zeros(self._n_extra, dtype=bool)])
+            res = self.fusion.step(inputs, dropped=dropped)
+            out.append(self._frame(k, res, drop, conn, "data" if j < n_data else "deadline",
+                                   now))
+        self.n_emitted += len(out)
+        self.n_deadline += max(0, len(out) - n_data)
+        return out
+
+    def _frame(self, k: int, res: Any, drop: np.ndarray, conn: dict[str, bool], by: str,
+               now: float) -> LiveFrame:
+        from earlyturn.experiments import decisions
+
+        fused = res.fused
+        bel = {h: float(fused.bel(h)) for h in self.hypotheses}
+        pl = {h: float(fused.pl(h)) for h in self.hypotheses}
+        return LiveFrame(k, k / self.rate, bel, pl, float(res.conflict),
+                         int(decisions(fused)), {s: not bool(d) for s, d in
+                                                 zip(self.sensors, drop)}, dict(conn), by,
+                         float(now))
+
+
+def output_labels(sensors: Sequence[str], hypothesis: str = "requesting") -> tuple[str, ...]:
+    """Channel labels of the belief outlet, in order.
+
+    >>> output_labels(["myo", "kinect"])
+    ('frame', 'belief_requesting', 'plausibility_requesting', 'conflict', 'decision', \
+'present_myo', 'present_kinect', 'connected_myo', 'connected_kinect')
+    """
+    return (("frame", f"belief_{hypothesis}", f"plausibility_{hypothesis}", "conflict",
+             "decision") + tuple(f"present_{s}" for s in sensors)
+            + tuple(f"connected_{s}" for s in sensors))
+
+
+def _frame_row(f: LiveFrame, sensors: Sequence[str], hypothesis: str) -> list[float]:
+    return ([float(f.index), f.belief[hypothesis], f.plausibility[hypothesis], f.conflict,
+             float(f.decision)] + [float(f.present[s]) for s in sensors]
+            + [float(f.connected[s]) for s in sensors])
+
+
+# ----------------------------------------------------------------------------- the session
+
+@dataclass
+class LiveSummary:
+    """What a :class:`LiveSession` did.
+
+    Attributes
+    ----------
+    frames : list of LiveFrame
+        Every frame emitted, in order (kept when ``keep_frames``).
+    published : ndarray, shape (n_frames,)
+        LSL local clock when each frame was pushed to the outlet.
+    n_frames, n_deadline : int
+        Frames emitted, and of those by the deadline.
+    late, non_monotonic, invalid, received : dict of str to int
+        Per stream (see :class:`LiveFusion`).
+    connections : list of (float, str, str)
+        ``(session time, stream, "connected" | "disconnected" | "resolved")``.
+    recording : Path or None
+    """
+
+    frames: list[LiveFrame]
+    published: np.ndarray
+    n_frames: int
+    n_deadline: int
+    late: dict[str, int]
+    non_monotonic: dict[str, int]
+    invalid: dict[str, int]
+    received: dict[str, int]
+    connections: list[tuple[float, str, str]]
+    recording: Path | None = None
+
+    def __repr__(self) -> str:
+        late = sum(self.late.values())
+        return (f"LiveSummary({self.n_frames} frames, {self.n_deadline} by deadline, "
+                f"{late} late samples, recording={self.recording})")
+
+
+class _Inlet:
+    __slots__ = ("selector", "inlet", "cols", "offset", "connected", "resolver", "next_try",
+                 "ts", "vals", "source_id", "hostname")
+
+    def __init__(self, selector: StreamSelector) -> None:
+        self.selector = selector
+        self.inlet: Any = None
+        self.cols: np.ndarray | None = None
+        self.offset = 0.0
+        self.connected = False
+        self.resolver: Any = None
+        self.next_try = 0.0
+        self.ts: list[np.ndarray] = []
+        self.vals: list[np.ndarray] = []
+        self.source_id = ""
+        self.hostname = ""
+
+
+class LiveSession:
+    """LSL inlets -> :class:`LiveFusion` -> the belief outlet (and an optional XDF file).
+
+    Parameters
+    ----------
+    models : path or FusionModel
+        The saved models (``earlyturn run`` writes ``OUT/models/fusion``).
+    config : LiveConfig, optional
+    record : path, optional
+        Write what was received and what was decided to this XDF file (and an
+        empty ``*_events.tsv`` beside it) when the session closes; it replays
+        with ``earlyturn replay``.
+    lsl_config : path, optional
+        See :func:`import_pylsl` (default: loopback).
+    keep_frames : bool
+        Keep every :class:`LiveFrame` in the summary (default True).
+
+    Notes
+    -----
+    The session clock and the frame origin come from the streams when they are
+    the simulator's (``desc/earlyturn/session_start`` and ``speed``); otherwise
+    frame 0 starts at the LSL clock when :meth:`run` starts and speed is 1.
+    Streams on another host are moved to this host's clock with
+    ``inlet.time_correction()`` (refreshed every 5 s); streams on this host are
+    taken as stamped (their clock is ours).
+    """
+
+    def __init__(self, models: Any, config: LiveConfig | None = None, *,
+                 record: str | os.PathLike | None = None,
+                 lsl_config: str | os.PathLike | None = None, keep_frames: bool = True) -> None:
+        from earlyturn.experiments import load_fusion_model
+
+        self.pylsl = import_pylsl(lsl_config)
+        self.model = load_fusion_model(models) if isinstance(models, str | os.PathLike) \
+            else models
+        self.config = config or LiveConfig()
+        self.record = None if record is None else Path(record)
+        self.keep_frames = keep_frames
+        self.sensors = list(self.model.sensors_)
+        self.hypothesis = [str(h) for h in self.model.frame_][-1]
+        self.streams = tuple(n for n in STREAM_ORDER if STREAMS[n].sensor in self.sensors)
+        self._inlets = {n: _Inlet(self.config.selector(n)) for n in self.streams}
+        self._outlet: Any = None
+        self.engine: LiveFusion | None = None
+        self._t0_local = 0.0
+        self._speed = 1.0
+        self._out_ts: list[float] = []
+        self._out_rows: list[list[float]] = []
+        self._connections: list[tuple[float, str, str]] = []
+        self._host = socket.gethostname()
+        self._sim: tuple[float, float] | None = None
+
+    def __repr__(self) -> str:
+        found = [n for n, i in self._inlets.items() if i.inlet is not None]
+        return (f"LiveSession(sensors={self.sensors}, streams found {len(found)}/"
+                f"{len(self.streams)}, output={self.config.output_name!r})")
+
+    # -- resolution -------------------------------------------------------------------------
+    def _open(self, name: str, info: Any) -> None:
+        pylsl = self.pylsl
+        slot = self._inlets[name]
+        inlet = pylsl.StreamInlet(info, max_buflen=30, recover=True)
+        full = inlet.info(timeout=2.0)
+        cols = select_channels(slot.selector, stream_labels(full), full.channel_count())
+        slot.inlet, slot.cols = inlet, cols
+        slot.source_id, slot.hostname = full.source_id(), full.hostname()
+        inlet.open_stream(timeout=2.0)
+        self._connections.append((self._now(), name, "resolved"))
+        self._sim = self._sim or self._sim_header(full)
+
+    @staticmethod
+    def _sim_header(info: Any) -> tuple[float, float] | None:
+        el = info.desc().child(SIM_DESC)
+        if el.empty():
+            return None
+        try:
+            return float(el.child_value("session_start")), float(el.child_value("speed"))
+        except ValueError:
+            return None
+
+    def connect(self, timeout: float | None = None) -> list[str]:
+        """Resolve the streams, waiting up to ``timeout`` (default ``resolve_timeout``) for all.
+
+        Returns
+        -------
+        list of str
+            The spec streams not found (they are looked for again while running).
+
+        Raises
+        ------
+        LiveError
+            A found stream does not carry the channels its spec needs.
+        """
+        pylsl = self.pylsl
+        wait = self.config.resolve_timeout if timeout is None else float(timeout)
+        deadline = time.monotonic() + wait
+        for slot in self._inlets.values():
+            if slot.resolver is None:
+                slot.resolver = pylsl.ContinuousResolver(pred=slot.selector.predicate())
+        while True:
+            for name, slot in self._inlets.items():
+                if slot.inlet is None:
+                    found = slot.resolver.results()
+                    if len(found) > 1:
+                        ids = sorted({f.source_id() for f in found})
+                        if len(ids) > 1:
+                            raise LiveError(f"Several LSL streams match {name!r} "
+                                            f"({slot.selector.predicate()}): source ids {ids}; "
+                                            f"name one with [live.streams.{name}] source_id.")
+                    if found:
+                        self._open(name, found[0])
+            missing = [n for n, s in self._inlets.items() if s.inlet is None]
+            if not missing or time.monotonic() >= deadline:
+                return missing
+            time.sleep(0.01)
+
+    def _now(self, local: float | None = None) -> float:
+        local = self.pylsl.local_clock() if local is None else local
+        return self._t0_local + self._speed * (local - self._t0_local)
+
+    def _make_outlet(self) -> None:
+        pylsl = self.pylsl
+        labels = output_labels(self.sensors, self.hypothesis)
+        sid = self.config.output_source_id or f"{self.config.output_name}@{self._host}"
+        info = pylsl.StreamInfo(self.config.output_name, "Belief", len(labels), self.engine.rate,
+                                pylsl.cf_double64, sid)
+        chans = info.desc().append_child("channels")
+        for lab in labels:
+            c = chans.append_child("channel")
+            c.append_child_value("label", lab)
+            c.append_child_value("unit", "frame" if lab == "frame" else
+                                 "label" if lab == "decision" else "flag"
+                                 if lab.startswith(("present", "connected")) else "probability")
+        meta = info.desc().append_child("earlyturn")
+        meta.append_child_value("hypotheses", ",".join(str(h) for h in self.model.frame_))
+        meta.append_child_value("frame_rate", repr(self.engine.rate))
+        meta.append_child_value("session_start", repr(self.engine.start))
+        meta.append_child_value("window", str(self.engine.window))
+        self._outlet = pylsl.StreamOutlet(info)
+
+    # -- running ----------------------------------------------------------------------------
+    def run(self, duration: float | None = None, *, max_frames: int | None = None,
+            stop: threading.Event | None = None,
+            on_frame: Callable[[LiveFrame], None] | None = None,
+            idle_stop: float | None = None) -> LiveSummary:
+        """Run until ``duration`` seconds of frames, ``max_frames``, ``stop``, or idleness.
+
+        Parameters
+        ----------
+        duration : float, optional
+            Session seconds of frames to emit.
+        max_frames : int, optional
+            Frames to emit.
+        stop : threading.Event, optional
+            Set from another thread to end the session.
+        on_frame : callable, optional
+            Called with each frame after it is published.
+        idle_stop : float, optional
+            End when no stream has delivered for this many session seconds
+            (after at least one did), once the pending frames are out.
+
+        Returns
+        -------
+        LiveSummary
+        """
+        pylsl = self.pylsl
+        if all(s.inlet is None for s in self._inlets.values()):
+            self.connect()
+        self._host = socket.gethostname()
+        sim = self._sim
+        if sim is not None:
+            self._t0_local, self._speed = sim
+            start = sim[0]
+        else:
+            self._t0_local, self._speed = pylsl.local_clock(), 1.0
+            start = self._t0_local
+        self.engine = LiveFusion(self.model, start, timeout=self.config.timeout,
+                                 grace=self.config.grace, window=self.config.window)
+        self._make_outlet()
+        limit = max_frames if max_frames is not None else (
+            None if duration is None else int(math.floor(duration * self.engine.rate + 1e-9)))
+        frames: list[LiveFrame] = []
+        published: list[float] = []
+        was = {n: False for n in self.streams}
+        last_offsets = -np.inf
+        ever = False
+        try:
+            while True:
+                got = False
+                local = pylsl.local_clock()
+                if local - last_offsets > 5.0:
+                    self._refresh_offsets()
+                    last_offsets = local
+                for name, slot in self._inlets.items():
+                    if slot.inlet is None:
+                        self._retry(name, slot, local)
+                        continue
+                    data, ts = self._pull(slot)
+                    if ts is None:
+                        continue
+                    got = ever = True
+                    now = self._now()
+                    tsn = ts + slot.offset  # stamped on the session clock already
+                    vals = data[:, slot.cols]
+                    if self.record is not None:
+                        slot.ts.append(tsn)
+                        slot.vals.append(vals.astype(np.float32))
+                    self.engine.push(name, vals, tsn, now)
+                now = self._now()
+                for name in self.streams:
+                    c = self.engine.connected(name, now)
+                    if c != was[name]:
+                        self._connections.append((now, name, "connected" if c else
+                                                  "disconnected"))
+                        was[name] = c
+                if limit is not None:
+                    room = limit - self.engine.n_emitted
+                else:
+                    room = None
+                new = self.engine.poll(now) if room is None or room > 0 else []
+                if room is not None:
+                    new = new[:room]
+                for f in new:
+                    row = _frame_row(f, self.sensors, self.hypothesis)
+                    self._outlet.push_sample(row, self._local_of(self.engine.start + f.time))
+                    published.append(pylsl.local_clock())
+                    if self.record is not None:
+                        self._out_ts.append(self.engine.start + f.time)
+                        self._out_rows.append(row)
+                    if self.keep_frames:
+                        frames.append(f)
+                    if on_frame is not None:
+                        on_frame(f)
+                done = len(published)
+                if limit is not None and done >= limit:
+                    break
+                if stop is not None and stop.is_set():
+                    break
+                if idle_stop is not None and ever and not any(
+                        now - self.engine._feeds[n].last_seen <= idle_stop
+                        for n in self.streams):
+                    # flush what the data already covers, then stop
+                    break
+                if not got:
+                    time.sleep(0.0005)
+        finally:
+            rec = self._write_record() if self.record is not None else None
+        e = self.engine
+        return LiveSummary(frames, np.asarray(published), e.n_emitted, e.n_deadline, e.late,
+                           e.non_monotonic, e.invalid, e.received, list(self._connections), rec)
+
+    def _local_of(self, t: float) -> float:
+        """Session time -> LSL local clock (for the outlet's timestamps)."""
+        return self._t0_local + (t - self._t0_local) / self._speed
+
+    def _pull(self, slot: _Inlet) -> tuple[np.ndarray | None, np.ndarray | None]:
+        try:
+            data, ts = slot.inlet.pull_chunk(timeout=0.0, max_samples=4096)
+        except Exception as exc:  # liblsl raises LostError etc. when recover=False only
+            self._connections.append((self._now(), slot.selector.stream, f"error: {exc}"))
+            return None, None
+        if not ts:
+            return None, None
+        return np.asarray(data, dtype=np.float64).reshape(len(ts), -1), \
+            np.asarray(ts, dtype=np.float64)
+
+    def _retry(self, name: str, slot: _Inlet, local: float) -> None:
+        if local < slot.next_try:
+            return
+        slot.next_try = local + 0.25
+        found = slot.resolver.results() if slot.resolver is not None else []
+        if found:
+            self._open(name, found[0])
+
+    def _refresh_offsets(self) -> None:
+        for slot in self._inlets.values():
+            if slot.inlet is not None and slot.hostname and slot.hostname != self._host:
+                try:
+                    slot.offset = float(slot.inlet.time_correction(timeout=0.2))
+                except Exception:  # noqa: BLE001 - keep the last offset; counted as an event
+                    self._connections.append((self._now(), slot.selector.stream,
+                                              "time_correction failed"))
+
+    def _write_record(self) -> Path:
+        from earlyturn.data.recordings import Events, write_events, events_path_for
+        from earlyturn.data.xdf import XDFStream, write_xdf
+
+        e = self.engine
+        streams = []
+        for name, slot in self._inlets.items():
+            spec = STREAMS[name]
+            ts = np.concatenate(slot.ts) if slot.ts else np.zeros(0)
+            vals = np.concatenate(slot.vals) if slot.vals else np.zeros((0, spec.channel_count),
+                                                                       np.float32)
+            streams.append(XDFStream(spec.name, spec.type, spec.srate, spec.labels, ts, vals,
+                                     units=(spec.units,) * spec.channel_count,
+                                     source_id=slot.source_id or spec.name))
+        labels = output_labels(self.sensors, self.hypothesis)
+        streams.append(XDFStream(self.config.output_name, "Belief", e.rate, labels,
+                                 np.asarray(self._out_ts, dtype=np.float64),
+                                 np.asarray(self._out_rows, dtype=np.float64).reshape(
+                                     -1, len(labels)),
+                                 source_id=self.config.output_source_id or
+                                 self.config.output_name))
+        n = e.n_emitted
+        header = {"recording_start": repr(float(e.start)),
+                  "recording_duration": repr(max(n, 1) / e.rate),
+                  "earlyturn_live": "true", "frames": str(n)}
+        write_events(events_path_for(self.record), Events([], [], [], []))
+        write_xdf(self.record, streams, header=header)
+        return self.record
+
+    def close(self) -> None:
+        """Close the inlets and the outlet (idempotent)."""
+        for slot in self._inlets.values():
+            if slot.inlet is not None:
+                try:
+                    slot.inlet.close_stream()
+                except Exception:  # noqa: BLE001 - closing a lost stream may fail; nothing to do
+                    pass
+            slot.inlet = None
+            slot.resolver = None
+        self._outlet = None
+
+    def __enter__(self) -> LiveSession:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def unique_suffix() -> str:
+    """A short random stream-name suffix, so that parallel sessions do not see each other."""
+    return "-" + uuid.uuid4().hex[:10]
+
+
+def iter_frames(summary: LiveSummary) -> Iterator[LiveFrame]:
+    """The frames of a summary (convenience for tests and docs)."""
+    return iter(summary.frames)
