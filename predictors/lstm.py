@@ -53,7 +53,7 @@ from evidence._mass import Mass
 from evidence.exceptions import EvidenceError, NotFittedError
 from evidence.sources import EvidenceSource, FusionState
 
-__all__ = ["LSTMSource", "ModelFileError", "RELIABILITY_METHODS"]
+__all__ = ["LSTMSource", "ModelFileError", "RELIABILITY_METHODS", "toy_segments"]
 
 #: Calibrations of the reliability fitted on the validation split (see :class:`LSTMSource`).
 RELIABILITY_METHODS = ("accuracy", "elouedi", "temperature")
@@ -779,7 +779,7 @@ class LSTMSource(EvidenceSource):
             mask = np.arange(X.shape[-2]) >= lengths[..., None]
         return self._proba_and_missing(X, mask, "X")[0]
 
-    def _mass(self, proba: np.ndarray, missing: np.ndarray | None) -> Any:
+    def _mass(self, proba: np.ndarray, missing: np.ndarray | None) -> Mass:
         """Bayesian (or discounted) mass from probabilities ``(..., n)``; vacuous where missing."""
         n = self.n_classes
         r = self.reliability_
@@ -796,7 +796,7 @@ class LSTMSource(EvidenceSource):
         return Mass(self.frame, values, validate=False)  # valid by construction: softmax, r in [0, 1]
 
     def evaluate(self, x: np.ndarray | None, *, mask: np.ndarray | None = None,
-                 state: FusionState | None = None) -> Any:
+                 state: FusionState | None = None) -> Mass:
         """One mass per frame: ``x`` ``(*lead, T, C)`` -> ``Mass`` with batch ``(*lead, T)``.
 
         The mass at frame t uses frames ``0..t`` only. Masked or entirely
@@ -818,7 +818,7 @@ class LSTMSource(EvidenceSource):
         self._c = np.zeros(lead + (self.hidden_size,))
 
     def step(self, x_t: np.ndarray | None, *, dropped: np.ndarray | bool = False,
-             state: FusionState | None = None) -> Any:
+             state: FusionState | None = None) -> Mass:
         """The mass of the next frame: ``x_t`` ``(*lead, C)`` -> ``Mass`` with batch ``lead``.
 
         Carries ``(h, c)`` across calls (float64 numpy, equal to the batch pass).
@@ -1035,7 +1035,7 @@ class LSTMSource(EvidenceSource):
         kwargs carry ``fit_data`` (keyword arguments of :meth:`fit`) so that the
         ``equal_seeds`` check can fit two seeded clones.
         """
-        X, y, lengths, groups = _toy_segments(n=24, length=8, channels=3, seed=0)
+        X, y, lengths, groups = toy_segments(n=24, length=8, channels=3, seed=0)
         src = cls("lstm", Frame(["a", "b"]), hidden_size=8, max_epochs=3, patience=2,
                   val_fraction=0.25, seed=0, threads=1)
         src.fit(X, y, lengths=lengths, groups=groups)
@@ -1044,9 +1044,22 @@ class LSTMSource(EvidenceSource):
         return src, {"example_input": example, "fit_data": fit_data}
 
 
-def _toy_segments(n: int, length: int, channels: int, seed: int
-                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Synthetic NaN-padded segments whose label shows in the sign of channel 0 (tests, docs)."""
+def toy_segments(n: int, length: int, channels: int, seed: int
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Synthetic NaN-padded segments whose label shows in the sign of channel 0 (tests, docs).
+
+    Returns
+    -------
+    X : ndarray, shape ``(n, length, channels)``
+        Gaussian noise, channel 0 shifted by +1 (label 1) or -1 (label 0), NaN
+        after each segment's length.
+    y : ndarray of int, shape ``(n,)``
+        Alternating labels 0, 1, 0, ...
+    lengths : ndarray of int, shape ``(n,)``
+        Drawn in ``length // 2 .. length``.
+    groups : ndarray of int, shape ``(n,)``
+        Four groups, ``i % 4``.
+    """
     rng = np.random.default_rng(seed)
     y = np.arange(n) % 2
     lengths = rng.integers(max(1, length // 2), length + 1, size=n)

@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 
 from evidence._frame import Frame
 from evidence.exceptions import NotFittedError
-from predictors.lstm import LSTMSource, ModelFileError, _toy_segments
+from predictors.lstm import LSTMSource, ModelFileError, toy_segments
 
 FRAME = Frame(["a", "b"])
 
@@ -30,7 +30,7 @@ def _src(**kw):
 
 @pytest.fixture(scope="module")
 def data():
-    return _toy_segments(n=32, length=10, channels=3, seed=0)
+    return toy_segments(n=32, length=10, channels=3, seed=0)
 
 
 @pytest.fixture(scope="module")
@@ -151,7 +151,7 @@ def test_best_weights_kept_and_val_loss_matches_the_target(data, target):
 
 
 def test_training_learns_the_toy_problem():
-    X, y, lengths, groups = _toy_segments(n=64, length=10, channels=3, seed=3)
+    X, y, lengths, groups = toy_segments(n=64, length=10, channels=3, seed=3)
     s = _src(hidden_size=16, lr=1e-2, max_epochs=40, patience=40, batch_size=16)
     s.fit(X, y, lengths=lengths, groups=groups)
     P = s.predict_proba(X, lengths)
@@ -598,7 +598,7 @@ def test_three_sensor_fusion_batch_equals_streaming_with_dropout():
     """The contracts the fusion engine relies on, end to end: per-sensor channels, masks, streaming."""
     from evidence.fusion import Fusion
 
-    X, y, lengths, groups = _toy_segments(n=24, length=8, channels=6, seed=2)
+    X, y, lengths, groups = toy_segments(n=24, length=8, channels=6, seed=2)
     sources = [LSTMSource(name, FRAME, hidden_size=8, max_epochs=4, seed=k, threads=1, channels=ch)
                .fit(X, y, lengths=lengths, groups=groups)
                for k, (name, ch) in enumerate((("myo", [0, 1]), ("epoc", [2, 3]), ("kinect", [4, 5])))]
