@@ -257,7 +257,7 @@ def _step_kernel(rows, counts, frames, keep, tT, t_off, t_len, window, open_end,
 # same order (cost summed in channel order; c + min(x, y, z) computed as
 # min(c + min(x, y), c + z), which rounds identically because rounding is
 # monotone), so every result is bit-for-bit the scalar one.
-_W = 16
+_W = 8
 
 
 @_jit

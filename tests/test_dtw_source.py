@@ -294,3 +294,67 @@ def test_registered_under_dtw():
         pytest.skip("entry point metadata not reinstalled yet")
     src = evidence.load_source("dtw", name="d", frame=FRAME)
     assert isinstance(src, DTWSource)
+
+
+# -- the mapping as a law -------------------------------------------------------------------------
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+from hypothesis.extra.numpy import arrays  # noqa: E402
+
+
+@settings(max_examples=80, deadline=None)
+@given(arrays(float, st.tuples(st.integers(1, 6), st.integers(2, 4)),
+              elements=st.one_of(st.floats(0, 50), st.just(np.inf))),
+       st.floats(0.01, 10), st.floats(0.01, 10))
+def test_mapping_gives_valid_masses_and_keeps_the_nearest(delta, temperature, scale):
+    from evidence import Mass
+
+    k = delta.shape[1]
+    frame = Frame([f"c{i}" for i in range(k)])
+    src = DTWSource("d", frame, temperature=temperature, scale=scale)
+    src.temperature_, src.scale_ = temperature, scale
+    keep = np.ones(delta.shape[0], bool)
+    v = src._values(delta, keep)
+    Mass(frame, v)  # validates: non-negative, sums to 1
+    singles = v[:, 1 << np.arange(k)]
+    nonempty = [m for m in range(1, frame.size) if m not in (1 << np.arange(k)).tolist()
+                and m != frame.full]
+    assert (v[:, [0] + nonempty] == 0).all()
+    finite = np.isfinite(delta).any(axis=1)
+    assert (v[~finite, frame.full] == 1.0).all()  # no template reachable: vacuous
+    srt = np.sort(delta, axis=1)
+    tie = finite & (srt[:, 0] == srt[:, 1])
+    np.testing.assert_allclose(v[tie, frame.full], 1.0)  # two nearest equally close: abstain
+    clear = finite & (srt[:, 0] < srt[:, 1])
+    if clear.any():
+        best = np.argmin(delta[clear], axis=1)
+        assert (np.argmax(singles[clear], axis=1) == best).all() or np.allclose(
+            v[clear, frame.full], 1.0)
+
+
+def test_three_classes():
+    rng = np.random.default_rng(12)
+    n, length = 18, 8
+    y = np.arange(n) % 3
+    X = rng.normal(scale=0.2, size=(n, length, 1))
+    X[:, :, 0] += (y - 1)[:, None] * np.linspace(0, 2, length)
+    frame = Frame(["down", "flat", "up"])
+    src = DTWSource("dtw", frame).fit(X, y)
+    assert len(src.templates_) == 3 and [y[i] for i in src.template_index_] == [0, 1, 2]
+    assert (src.predict(X)[:, -1] == y).mean() >= 0.9
+    m = src.evaluate(X)
+    assert m.batch_shape == (n, length) and m.values.shape[-1] == 8
+    assert check_source(src, X[0]).ok
+
+
+def test_window_without_a_path_is_vacuous():
+    X, y, lengths = toy(length=10)
+    X = np.nan_to_num(X)
+    src = DTWSource("dtw", FRAME, window=1, temperature=1.0, scale=1.0).fit(X, y)
+    q = np.random.default_rng(13).normal(size=(10, 2))
+    d = src.prefix_distances(q)
+    v = src.evaluate(q).values
+    unreachable = np.isinf(d).all(axis=-1)
+    assert unreachable[:7].all() and not unreachable[-1]  # |k - 10| > 1 for k < 9
+    assert (v[unreachable, 3] == 1.0).all()
