@@ -56,7 +56,8 @@ from evidence.sources import EvidenceSource, FusionState
 __all__ = ["LSTMSource", "ModelFileError", "RELIABILITY_METHODS", "toy_segments"]
 
 #: Calibrations of the reliability fitted on the validation split (see :class:`LSTMSource`).
-RELIABILITY_METHODS = ("accuracy", "elouedi", "temperature")
+RELIABILITY_METHODS = ("accuracy", "elouedi", "temperature", "temperature+accuracy",
+                       "temperature+elouedi")
 _TARGETS = ("every_step", "last")
 _FORMAT = "earlyturn.predictors.lstm"
 _FORMAT_VERSION = 1
@@ -306,7 +307,7 @@ class LSTMSource(EvidenceSource):
     device : str, default "cpu"
         ``"cpu"``, or ``"cuda"`` / ``"cuda:i"`` (an error when CUDA is absent).
         The per-frame :meth:`step` always runs on the CPU in numpy.
-    reliability : None, float, or {"accuracy", "elouedi", "temperature"}, default None
+    reliability : None, float, or one of :data:`RELIABILITY_METHODS`, default None
         None: the softmax is a Bayesian mass (the paper). A float ``r`` in
         [0, 1]: a fixed discount. ``"accuracy"``: ``r`` is the chance-corrected
         accuracy on the validation split, ``(acc - 1/n) / (1 - 1/n)`` clipped to
@@ -314,8 +315,10 @@ class LSTMSource(EvidenceSource):
         discounted pignistic probabilities and the true labels on the
         validation split (Elouedi et al. 2004; closed form). ``"temperature"``:
         a temperature ``T`` minimising the validation negative log-likelihood
-        of ``softmax(z / T)``; the mass stays Bayesian. The fitted values are
-        ``reliability_`` and ``temperature_``.
+        of ``softmax(z / T)``; the mass stays Bayesian.
+        ``"temperature+accuracy"`` / ``"temperature+elouedi"``: that
+        temperature, then that discount fitted on the tempered probabilities.
+        The fitted values are ``reliability_`` and ``temperature_``.
     channels : sequence of int or None, default None
         Indices of the input channels this source reads (e.g. one sensor's
         columns of a recording with all sensors); None reads them all.
@@ -639,6 +642,7 @@ class LSTMSource(EvidenceSource):
         return {k_: v.numpy().astype(np.float32) for k_, v in best_state.items()}, history
 
     def _calibrate(self, Xv: np.ndarray, yv: np.ndarray, counts: np.ndarray) -> None:
+        """Fit ``temperature_`` and/or ``reliability_`` on the validation segments (every valid frame)."""
         r = self.reliability
         if r is None:
             return
@@ -650,7 +654,8 @@ class LSTMSource(EvidenceSource):
         logits = self._forward64(Xv, want="logits")[present]  # (S, n)
         labels = np.broadcast_to(yv[:, None], present.shape)[present]
         n = self.n_classes
-        if r == "temperature":
+        temperature, discount = 1.0, r
+        if r.startswith("temperature"):
             from scipy.optimize import minimize_scalar
 
             def nll(log_t: float) -> float:
@@ -660,19 +665,21 @@ class LSTMSource(EvidenceSource):
                 return float(-logp[np.arange(len(labels)), labels].mean())
 
             res = minimize_scalar(nll, bounds=(math.log(0.05), math.log(20.0)), method="bounded")
-            self._set_weights(self._weights, reliability=1.0, temperature=math.exp(res.x))
-            return
-        p = _softmax(logits)
-        if r == "accuracy":
-            acc = float((p.argmax(axis=1) == labels).mean())
-            rel = (acc - 1.0 / n) / (1.0 - 1.0 / n)
-        else:  # elouedi: argmin_r sum ||r p + (1 - r) u - e_y||^2, u uniform
-            a = p - 1.0 / n
-            b = np.eye(n)[labels] - 1.0 / n
-            den = float((a * a).sum())
-            rel = float((a * b).sum()) / den if den > 0 else 0.0
+            temperature = math.exp(res.x)
+            discount = r.partition("+")[2]
+        rel = 1.0
+        if discount:
+            p = _softmax(logits / temperature)
+            if discount == "accuracy":
+                acc = float((p.argmax(axis=1) == labels).mean())
+                rel = (acc - 1.0 / n) / (1.0 - 1.0 / n)
+            else:  # elouedi: argmin_r sum ||r p + (1 - r) u - e_y||^2, u uniform
+                a = p - 1.0 / n
+                b = np.eye(n)[labels] - 1.0 / n
+                den = float((a * a).sum())
+                rel = float((a * b).sum()) / den if den > 0 else 0.0
         self._set_weights(self._weights, reliability=float(np.clip(rel, 0.0, 1.0)),
-                          temperature=self.temperature_)
+                          temperature=temperature)
 
     def _set_weights(self, weights: dict[str, np.ndarray], *, reliability: float,
                      temperature: float) -> None:

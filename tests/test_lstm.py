@@ -633,3 +633,24 @@ def test_load_overrides_device_and_threads(fitted, tmp_path):
     cfg = fitted.save(tmp_path / "d")
     back = LSTMSource.load(cfg, device="cpu", threads=2)
     assert back.threads == 2 and back.device == "cpu"
+
+
+def test_temperature_then_discount_composes_the_two_calibrations(data):
+    from scipy.optimize import minimize_scalar
+
+    X, y, lengths, groups = data
+    y = np.where(np.random.default_rng(9).random(len(y)) < 0.3, 1 - y, y)
+    data = (X, y, lengths, groups)
+    t_only = _src(reliability="temperature").fit(X, y, lengths=lengths, groups=groups)
+    both = _src(reliability="temperature+elouedi").fit(X, y, lengths=lengths, groups=groups)
+    assert both.temperature_ == t_only.temperature_
+    P, labels = _val_predictions(both, data)  # tempered probabilities
+    E = np.eye(2)[labels]
+    res = minimize_scalar(lambda r: ((r * P + (1 - r) / 2 - E) ** 2).sum(), bounds=(0, 1),
+                          method="bounded", options={"xatol": 1e-10})
+    assert both.reliability_ == pytest.approx(res.x, abs=1e-6)
+    acc = _src(reliability="temperature+accuracy").fit(X, y, lengths=lengths, groups=groups)
+    Pa, la = _val_predictions(acc, data)
+    assert acc.reliability_ == pytest.approx(np.clip(2 * (Pa.argmax(1) == la).mean() - 1, 0, 1))
+    m = both.evaluate(np.nan_to_num(X[:1, :3]))
+    np.testing.assert_allclose(m.values[..., 3], 1 - both.reliability_, atol=1e-15)
