@@ -177,9 +177,9 @@ def bench_segments(path: str, test_subject: str | None, threads: int, max_epochs
     rows = ["| sensor | features | feature time | training time | epochs (best) | Adam steps | "
             "test accuracy τ = 10 / 50 / 100 % |", "|---|---|---|---|---|---|---|"]
     sources, test_feats = [], []
-    for sensor in seg.sensor_names:
+    for sensor in (*seg.sensor_names, "all"):
         t0 = time.perf_counter()
-        pipe = FeaturePipeline("te_10", channels=[f"{sensor}.*"])
+        pipe = FeaturePipeline("te_10", channels=None if sensor == "all" else [f"{sensor}.*"])
         ftr = pipe.fit_transform(X[~te], L[~te], y[~te], names)
         fte = pipe.transform(X[te], L[te])
         t1 = time.perf_counter()
@@ -196,8 +196,9 @@ def bench_segments(path: str, test_subject: str | None, threads: int, max_epochs
                     f"| {t2 - t1:.1f} s | {h['epochs']} ({h['best_epoch']}) | {h['iterations']} | "
                     + " / ".join(f"{a:.2f}" for a in acc) + " |")
         print(rows[-1], flush=True)
-        sources.append(src)
-        test_feats.append(np.nan_to_num(fte[0, :L[te][0]]))
+        if sensor != "all":
+            sources.append(src)
+            test_feats.append(np.nan_to_num(fte[0, :L[te][0]]))
     T = min(len(f) for f in test_feats)
 
     def stream() -> None:
@@ -213,7 +214,9 @@ def bench_segments(path: str, test_subject: str | None, threads: int, max_epochs
             f"{test_subject}, the other "
             f"{len(np.unique(subj)) - 1} for training (2 of them for validation). Per-sensor "
             "`te_10` features (`FeaturePipeline('te_10', channels=['<sensor>.*'])`, fitted on the "
-            "training fold), one LSTM per sensor, paper hyper-parameters, patience 10, at most "
+            "training fold), one LSTM per sensor, and `all`: one LSTM on the top 10 of all "
+            "channels (`FeaturePipeline('te_10')`, experiments VI-B/C); paper hyper-parameters, "
+            "patience 10, at most "
             f"{max_epochs} epochs, torch threads = {threads}.\n\n" + "\n".join(rows) + "\n\n"
             f"Streaming step of the three trained sources on the test subject's first segment: "
             f"{per_frame * 1e6:.0f} µs per frame (three masses out).\n")
