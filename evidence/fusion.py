@@ -867,7 +867,10 @@ class Fusion:
             if s.name in self._recursive:
                 continue
             m = s.evaluate(arrays.get(s.name), mask=mask[..., j], state=state)
-            v = mask_values(self._check_mass(s, m, shape, "evaluate()"), mask[..., j])
+            v = self._check_mass(s, m, shape, "evaluate()")
+            mj = mask[..., j]
+            if mj.any() and not np.all(v[..., -1][mj] == 1.0):
+                v = mask_values(v, mj)  # the source ignored its mask: dropped frames are vacuous anyway
             own[s.name] = v
             vals[f"discount:{s.name}"] = self._discounted(s.name, v)
         if initial is not None:

@@ -362,3 +362,26 @@ def test_time_blocks_carry_the_recursion_exactly(monkeypatch, lead):
     looped = Fusion(F, srcs[:-1] + [NoFastRecursion()]).run(xs, dropout=mask)
     assert blocked.allclose(whole, rtol=1e-12, atol=1e-13)
     assert blocked.allclose(looped, rtol=1e-10, atol=1e-12)
+
+
+class IgnoresMask(FunctionSource):
+    """A sloppy source that returns its opinion even for dropped frames."""
+
+    def evaluate(self, x, *, mask=None, state=None):
+        return super().evaluate(x)
+
+    def step(self, x_t, *, dropped=False, state=None):
+        return super().step(x_t)
+
+
+def test_fusion_makes_dropped_frames_vacuous_even_if_the_source_does_not():
+    T = 8
+    xs = inputs((), T)
+    mask = np.zeros((T, 3), dtype=bool)
+    mask[2:5, 1] = True
+    srcs = [FunctionSource("epoc", F, bayes), IgnoresMask("kinect", F, support), FunctionSource("myo", F, mixed)]
+    for run in ("run", "run_streaming"):
+        trace = getattr(Fusion(F, srcs), run)(xs, dropout=mask)
+        np.testing.assert_array_equal(trace.sources["kinect"].values[2:5], np.tile([0, 0, 0, 1.0], (3, 1)))
+        out = Fusion(F, [srcs[0], srcs[2]]).run({"epoc": xs["epoc"][2:5], "myo": xs["myo"][2:5]})
+        np.testing.assert_allclose(trace.fused.values[2:5], out.fused.values, rtol=1e-12)
