@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import struct
 
 import numpy as np
 import pytest
@@ -136,3 +137,23 @@ def test_stream_validation_names_the_stream():
     with pytest.raises(ValueError, match="XDFStream 'S'.*3 channels but 2 labels"):
         XDFStream("S", "Misc", 1.0, ("a", "b"), np.arange(2.0), np.zeros((2, 3)))
     assert "samples=2" in repr(XDFStream("S", "M", 1.0, ("a",), np.arange(2.0), np.zeros((2, 1))))
+
+
+def test_corrupt_sample_bytes_are_caught(tmp_path):
+    s = XDFStream("S", "Misc", 10.0, ("a",), np.arange(50) / 10.0, np.ones((50, 1), np.float32))
+    path = write_xdf(tmp_path / "s.xdf", [s])
+    good = path.read_bytes()
+    i = good.index(struct.pack("<BI", 4, 10))   # NumSamples of the first Samples chunk
+    # a sample count that the chunk's bytes cannot hold: caught by our scan
+    path.write_bytes(good[:i] + struct.pack("<BI", 4, 11) + good[i + 5:])
+    with pytest.raises(XDFError, match=r"s\.xdf: chunk \d+ at byte \d+ \(Samples, stream 1\)"
+                                       r": 11 samples of 1 channels cannot fill"):
+        read_xdf(path)
+    # the first sample's TimeStampBytes flag 8 -> 0: legal on its own, but then the chunk's
+    # bytes are read misaligned; pyxdf only logs that and skips ahead, we raise
+    data = bytearray(good)
+    assert data[i + 5] == 8
+    data[i + 5] = 0
+    path.write_bytes(bytes(data))
+    with pytest.raises(XDFError, match=r"s\.xdf: content: corrupt data reported by pyxdf"):
+        read_xdf(path)

@@ -311,7 +311,7 @@ def hold_fill(frames: np.ndarray, last: np.ndarray | None = None
 
     Returns
     -------
-    filled : ndarray, shape (T, C)
+    filled : ndarray, shape (T, C), float64
         NaN only where a channel has had no value yet.
     last : ndarray, shape (C,)
         To pass to the next call.
@@ -331,9 +331,7 @@ def hold_fill(frames: np.ndarray, last: np.ndarray | None = None
     idx = np.where(ok, np.arange(ext.shape[0])[:, None], 0)
     np.maximum.accumulate(idx, axis=0, out=idx)
     filled = np.take_along_axis(ext, idx, axis=0)
-    return filled[1:].astype(frames.dtype if np.issubdtype(np.asarray(frames).dtype,
-                                                          np.floating) else np.float64), \
-        filled[-1].copy()
+    return filled[1:], filled[-1].copy()
 
 
 def event_frames(events: Events, rate: float = FRAME_RATE) -> tuple[np.ndarray, np.ndarray]:

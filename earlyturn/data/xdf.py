@@ -348,6 +348,7 @@ def scan_xdf(path: str | os.PathLike) -> dict[int, dict[str, int]]:
     except OSError as e:
         raise XDFError(path, "file", f"cannot open: {e.strerror}") from None
     seen: dict[int, dict[str, int]] = {}
+    layout: dict[int, tuple[int, int]] = {}  # stream id -> (channels, bytes per value)
     footers: set[int] = set()
     with f:
         if f.read(4) != _MAGIC:
@@ -388,11 +389,14 @@ def scan_xdf(path: str | os.PathLike) -> dict[int, dict[str, int]]:
                         raise XDFError(path, f"{where} (stream {sid})",
                                        "a second StreamHeader for the same stream id")
                     seen[sid] = {"samples_chunks": 0, "offsets": 0}
+                    layout[sid] = _header_layout(f.read(length - 6), path, where)
                 elif sid not in seen:
                     raise XDFError(path, f"{where} ({_TAG_NAMES[tag]})",
                                    f"refers to stream id {sid} before its StreamHeader")
                 elif tag == 3:
                     seen[sid]["samples_chunks"] += 1
+                    _check_samples(f, length - 6, layout[sid], path, f"{where} (Samples, "
+                                   f"stream {sid})")
                 elif tag == 4:
                     if length != 2 + 4 + 16:
                         raise XDFError(path, f"{where} (ClockOffset, stream {sid})",
@@ -409,6 +413,40 @@ def scan_xdf(path: str | os.PathLike) -> dict[int, dict[str, int]]:
         raise XDFError(path, f"StreamFooter of stream ids {missing}",
                        "missing: the recording was cut off before it was closed (truncated)")
     return seen
+
+
+def _header_layout(xml: bytes, path: Path, where: str) -> tuple[int, int]:
+    """(channel count, bytes per value) from a StreamHeader; (0, 0) when not numeric."""
+    try:
+        root = ET.fromstring(xml)
+    except ET.ParseError as e:
+        raise XDFError(path, f"{where} (StreamHeader)", f"XML does not parse: {e}") from None
+    try:
+        count = int(root.findtext("channel_count", "-1"))
+    except ValueError:
+        raise XDFError(path, f"{where} (StreamHeader)", "channel_count is not an integer") \
+            from None
+    fmt = root.findtext("channel_format", "")
+    size = {"float32": 4, "double64": 8, "int8": 1, "int16": 2, "int32": 4,
+            "int64": 8}.get(fmt, 0)
+    return (count, size) if count >= 0 else (0, 0)
+
+
+def _check_samples(f, content: int, layout: tuple[int, int], path: Path, where: str) -> None:
+    """A Samples chunk's byte count must fit its sample count (timestamps optional)."""
+    count, size = layout
+    if not size:
+        return  # string streams: variable length, leave them to pyxdf
+    nb = f.read(1)
+    if not nb or nb[0] not in (1, 4, 8):
+        raise XDFError(path, where, "bad NumSampleBytes (corrupt chunk)")
+    n = int.from_bytes(f.read(nb[0]), "little")
+    rest = content - 1 - nb[0]
+    full = n * (1 + 8 + count * size)
+    least = n * (1 + count * size)
+    if not (least <= rest <= full and (full - rest) % 8 == 0):
+        raise XDFError(path, where, f"{n} samples of {count} channels cannot fill {rest} bytes "
+                       "(corrupt chunk or wrong channel_count)")
 
 
 class _Capture(logging.Handler):
