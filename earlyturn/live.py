@@ -231,6 +231,15 @@ class StreamSelector:
         """The stream labels to pick, in spec order."""
         return self.labels if self.labels is not None else self.spec.labels
 
+    def matches(self, info: Any) -> bool:
+        """Whether an LSL ``StreamInfo`` is the stream this selector asks for."""
+        if self.type is not None and info.type() != self.type:
+            return False
+        if (self.name is not None or self.type is None) and \
+                info.name() != (self.name or self.spec.name):
+            return False
+        return self.source_id is None or info.source_id() == self.source_id
+
     def predicate(self) -> str:
         """The XPath predicate for :func:`pylsl.resolve_bypred`."""
         parts = []
@@ -566,13 +575,27 @@ class LiveFusion:
     def next_frame(self) -> int:
         return self.aligner.next_frame
 
+    def frame_of(self, t: Any) -> np.ndarray:
+        """Frame number of session times ``t`` (negative before the start)."""
+        return np.floor((np.asarray(t, dtype=np.float64) - self.start) * self.rate).astype(
+            np.int64)
+
     def frame_end(self, k: int) -> float:
         """Session-clock end of frame ``k``."""
         return self.start + (k + 1) / self.rate
 
     def connected(self, stream: str, now: float) -> bool:
-        """Whether ``stream`` delivered a chunk within ``timeout`` before ``now``."""
-        return now - self._feeds[stream].last_seen <= self.timeout
+        """Whether ``stream`` delivered a chunk within its timeout before ``now``.
+
+        The timeout of a stream is ``max(timeout, 2.5 / srate)``: a 2 Hz stream
+        is not late after 0.5 s of silence.
+        """
+        f = self._feeds[stream]
+        return now - f.last_seen <= max(self.timeout, 2.5 / f.spec.srate)
+
+    def last_seen(self, stream: str) -> float:
+        """Session-clock arrival of the last chunk of ``stream`` (-inf before the first)."""
+        return self._feeds[stream].last_seen
 
     # -- input ----------------------------------------------------------------------------
     def push(self, stream: str, samples: Any, timestamps: Any, now: float) -> None:
@@ -636,8 +659,15 @@ class LiveFusion:
         n_all = max(n_data, max(0, min(by_deadline, ended) - k0))
         return n_data, n_all
 
-    def poll(self, now: float) -> list[LiveFrame]:
+    def poll(self, now: float, limit: int | None = None) -> list[LiveFrame]:
         """Emit every frame that is ready at session time ``now`` (module docstring).
+
+        Parameters
+        ----------
+        now : float
+            Session-clock time.
+        limit : int, optional
+            Emit at most this many (the rest stay pending).
 
         Returns
         -------
@@ -645,6 +675,9 @@ class LiveFusion:
             In frame order, consecutive, possibly empty.
         """
         n_data, n_all = self._ready(now)
+        if limit is not None:
+            n_all = min(n_all, max(int(limit), 0))
+            n_data = min(n_data, n_all)
         if n_all == 0:
             return []
         k0 = self.aligner.next_frame
@@ -852,25 +885,28 @@ class LiveSession:
         pylsl = self.pylsl
         wait = self.config.resolve_timeout if timeout is None else float(timeout)
         deadline = time.monotonic() + wait
-        for slot in self._inlets.values():
-            if slot.resolver is None:
-                slot.resolver = pylsl.ContinuousResolver(pred=slot.selector.predicate())
         while True:
-            for name, slot in self._inlets.items():
-                if slot.inlet is None:
-                    found = slot.resolver.results()
-                    if len(found) > 1:
-                        ids = sorted({f.source_id() for f in found})
-                        if len(ids) > 1:
-                            raise LiveError(f"Several LSL streams match {name!r} "
-                                            f"({slot.selector.predicate()}): source ids {ids}; "
-                                            f"name one with [live.streams.{name}] source_id.")
-                    if found:
-                        self._open(name, found[0])
+            want = {n: s.selector for n, s in self._inlets.items() if s.inlet is None}
+            if want:
+                # one query for all (each LSL resolve waits for a wave, ~0.5 s)
+                pred = " or ".join(f"({sel.predicate()})" for sel in want.values())
+                found = pylsl.resolve_bypred(pred, len(want),
+                                             max(0.05, deadline - time.monotonic()))
+                for name, sel in want.items():
+                    hits = [f for f in found if sel.matches(f)]
+                    ids = sorted({f.source_id() for f in hits})
+                    if len(ids) > 1:
+                        raise LiveError(f"Several LSL streams match {name!r} "
+                                        f"({sel.predicate()}): source ids {ids}; name one "
+                                        f"with [live.streams.{name}] source_id.")
+                    if hits:
+                        self._open(name, hits[0])
             missing = [n for n, s in self._inlets.items() if s.inlet is None]
             if not missing or time.monotonic() >= deadline:
+                for n in missing:  # looked for in the background while running
+                    self._inlets[n].resolver = pylsl.ContinuousResolver(
+                        pred=self._inlets[n].selector.predicate())
                 return missing
-            time.sleep(0.01)
 
     def _now(self, local: float | None = None) -> float:
         local = self.pylsl.local_clock() if local is None else local
@@ -961,8 +997,11 @@ class LiveSession:
                     tsn = ts + slot.offset  # stamped on the session clock already
                     vals = data[:, slot.cols]
                     if self.record is not None:
-                        slot.ts.append(tsn)
-                        slot.vals.append(vals.astype(np.float32))
+                        # keep what goes into frames: late samples are counted, not kept,
+                        # so that replaying the record gives the live beliefs
+                        keep = self.engine.frame_of(tsn) >= self.engine.next_frame
+                        slot.ts.append(tsn[keep])
+                        slot.vals.append(vals[keep].astype(np.float32))
                     self.engine.push(name, vals, tsn, now)
                 now = self._now()
                 for name in self.streams:
@@ -971,13 +1010,8 @@ class LiveSession:
                         self._connections.append((now, name, "connected" if c else
                                                   "disconnected"))
                         was[name] = c
-                if limit is not None:
-                    room = limit - self.engine.n_emitted
-                else:
-                    room = None
-                new = self.engine.poll(now) if room is None or room > 0 else []
-                if room is not None:
-                    new = new[:room]
+                room = None if limit is None else limit - self.engine.n_emitted
+                new = self.engine.poll(now, room)
                 for f in new:
                     row = _frame_row(f, self.sensors, self.hypothesis)
                     self._outlet.push_sample(row, self._local_of(self.engine.start + f.time))
@@ -995,8 +1029,7 @@ class LiveSession:
                 if stop is not None and stop.is_set():
                     break
                 if idle_stop is not None and ever and not any(
-                        now - self.engine._feeds[n].last_seen <= idle_stop
-                        for n in self.streams):
+                        now - self.engine.last_seen(n) <= idle_stop for n in self.streams):
                     # flush what the data already covers, then stop
                     break
                 if not got:
