@@ -108,6 +108,8 @@ class Procedure:
             raise ValueError(f"Procedure {name!r}: the precedence graph has a cycle: "
                              f"{nx.find_cycle(g)}")
         self.graph = g
+        # precedence is transitive: a before b before c means a before c
+        self._closure = nx.transitive_closure_dag(g)
 
     @property
     def steps(self) -> dict[str, Step]:
@@ -130,11 +132,12 @@ class Procedure:
         return f"Procedure({self.name!r}, steps={len(self.graph)}, requests={lo}..{hi})"
 
     def is_valid_order(self, steps: Sequence[str]) -> bool:
-        """Whether ``steps`` (a subset, each once) respects every precedence among them."""
+        """Whether ``steps`` (a subset, each once) respects every precedence among them,
+        direct or through other steps."""
         pos = {s: i for i, s in enumerate(steps)}
         if len(pos) != len(steps) or any(s not in self.graph for s in steps):
             return False
-        return all(pos[a] < pos[b] for a, b in self.graph.edges if a in pos and b in pos)
+        return all(pos[a] < pos[b] for a, b in self._closure.edges if a in pos and b in pos)
 
     def next_steps(self, done: Iterable[str]) -> set[str]:
         """Steps whose predecessors are all in ``done`` (and that are not done)."""
