@@ -77,24 +77,23 @@ def check_dense(n: int, batch_shape: tuple[int, ...], what: str) -> None:
 
 
 def _passes(x: np.ndarray, op: str) -> np.ndarray:
-    """Apply the n butterfly passes of a zeta/Möbius transform to a private copy."""
-    size = x.shape[-1]
+    """Apply the n butterfly passes of a zeta/Möbius transform to a private copy.
+
+    Pass ``i`` views the last axis as ``(2**(n-1-i), 2, 2**i)`` (the middle
+    axis is bit ``i``) and adds or subtracts one half into the other in place.
+    """
+    out = np.array(x, dtype=np.float64)
+    size = out.shape[-1]
     n = size.bit_length() - 1
     if size != 1 << n:
         raise ValueError(f"last axis must have length 2**n, got {size}")
-    out = np.array(x, dtype=np.float64, copy=True, order="C")
     lead = out.shape[:-1]
+    into, src = (1, 0) if op[:3] == "sub" else (0, 1)
+    fn = np.add if op[3] == "+" else np.subtract
     for i in range(n):
-        lo = 1 << i
-        v = out.reshape(lead + (size >> (i + 1), 2, lo))
-        if op == "sub+":      # f(A ∪ {i}) += f(A)
-            v[..., 1, :] += v[..., 0, :]
-        elif op == "sub-":
-            v[..., 1, :] -= v[..., 0, :]
-        elif op == "sup+":    # f(A) += f(A ∪ {i})
-            v[..., 0, :] += v[..., 1, :]
-        else:                 # "sup-"
-            v[..., 0, :] -= v[..., 1, :]
+        v = out.reshape(lead + (size >> (i + 1), 2, 1 << i))
+        dst = v[..., into, :]
+        fn(dst, v[..., src, :], out=dst)
     return out
 
 
@@ -203,11 +202,17 @@ def sparse_cost(values_list: list[np.ndarray], n: int) -> tuple[float, float]:
     products of the focal lists, bounded by ``2**n`` focal sets at each step.
     """
     size = 1 << n
-    counts = [int(np.count_nonzero(np.any(v.reshape(-1, size) != 0, axis=0))) for v in values_list]
-    sparse = 0.0
-    current = counts[0]
-    for c in counts[1:]:
-        sparse += 4.0 * current * c       # product, sort, reduce: a few ops per pair
-        current = min(current * c, size)
     dense = (len(values_list) + 1) * n * size / 2 + len(values_list) * size
+    sparse = 0.0
+    current = 0
+    for v in values_list:
+        # unbatched: count the non-zeros directly; batched: focal anywhere in the batch
+        c = int(np.count_nonzero(v if v.ndim == 1 else (v.reshape(-1, size) != 0).any(axis=0)))
+        if current:
+            sparse += 4.0 * current * c   # product, sort, reduce: a few ops per pair
+            current = min(current * c, size)
+            if sparse >= dense:           # already too dense: stop counting
+                break
+        else:
+            current = c
     return sparse, dense

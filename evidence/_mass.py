@@ -97,10 +97,11 @@ def _snap(m: np.ndarray, scale: np.ndarray | float, n: int, extra: int = 0,
     is set to 0 too; without it (user-supplied functions) larger negative
     values are left for validation to report.
     """
-    tol = 64.0 * _EPS * (n + extra + 1)
-    m[np.abs(m) <= tol * scale] = 0.0
-    if clip:
-        np.maximum(m, 0.0, out=m)
+    noise = np.multiply(scale, 64.0 * _EPS * (n + extra + 1))
+    if clip:        # one pass: noise and every negative value go to 0
+        m[m <= noise] = 0.0
+    else:
+        m[np.abs(m) <= noise] = 0.0
     return m
 
 
@@ -116,7 +117,7 @@ def _check_total(s: np.ndarray, on_total_conflict: str, what: str,
             f"The 'on_total_conflict' parameter of {what} must be 'raise' or 'nan'. "
             f"Got {on_total_conflict!r} instead.")
     zero = s <= 0
-    if on_total_conflict == "raise" and np.any(zero):
+    if on_total_conflict == "raise" and zero.any():
         positions = [tuple(int(i) for i in p) for p in np.argwhere(zero)] if s.ndim else [()]
         shown = ", ".join(_fmt_pos(p) for p in positions[:10])
         more = f" and {len(positions) - 10} more" if len(positions) > 10 else ""
@@ -139,11 +140,14 @@ def normalize_values(m: np.ndarray, on_total_conflict: str = "raise", what: str 
     """
     s = m[..., 1:].sum(axis=-1)
     zero = _check_total(s, on_total_conflict, what, sources)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        out = m / s[..., None]
-    out[..., 0] = 0.0
-    if np.any(zero):
+    fresh = m.flags.writeable and m.flags.owndata      # a fresh result: scale it in place
+    if zero.any():
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out = np.divide(m, s[..., None], out=m if fresh else None)
         out[zero] = np.nan
+    else:
+        out = np.divide(m, s[..., None], out=m if fresh else None)
+    out[..., 0] = np.where(zero, np.nan, 0.0) if np.ndim(zero) else (np.nan if zero else 0.0)
     return out
 
 

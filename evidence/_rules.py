@@ -64,18 +64,27 @@ def _n_of(arrays: Sequence[np.ndarray]) -> int:
     return size.bit_length() - 1
 
 
-def _binary_q(arrays: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Commonalities q({a}), q({b}), q(Ω) of the conjunctive combination on a binary frame."""
-    v = arrays[0]
-    qo = v[..., 3]
-    qa = v[..., 1] + qo
-    qb = v[..., 2] + qo
+#: Binary frame, columns [m(∅), m({a}), m({b}), m(Ω)]. ``m @ _BIN_Q`` gives the
+#: commonalities [q({a}), q({b}), q(Ω), Σm] in one BLAS call per source (faster
+#: than four strided column operations), and ``q @ _BIN_M`` maps the product
+#: back to [m(∅), m({a}), m({b}), m(Ω)]. Both matrices hold 0 and ±1 only, so
+#: each entry is the same sum of the same terms as the closed form.
+_BIN_Q = np.array([[0, 0, 0, 1], [1, 0, 0, 1], [0, 1, 0, 1], [1, 1, 1, 1]], dtype=np.float64)
+_BIN_M = np.array([[-1, 1, 0, 0], [-1, 0, 1, 0], [1, -1, -1, 1], [1, 0, 0, 0]], dtype=np.float64)
+_BIN_S = np.array([1.0, 1.0, -1.0])  # Σ_{A≠∅} m(A) = q({a}) + q({b}) - q(Ω)
+
+
+def _binary_q(arrays: Sequence[np.ndarray], with_total: bool = False) -> np.ndarray:
+    """``(..., 3)`` (or ``(..., 4)`` with the total) commonalities of the conjunctive combination."""
+    cols = _BIN_Q if with_total else _BIN_Q[:, :3]
+    q = arrays[0] @ cols
     for v in arrays[1:]:
-        o = v[..., 3]
-        qa = qa * (v[..., 1] + o)
-        qb = qb * (v[..., 2] + o)
-        qo = qo * o
-    return qa, qb, qo
+        qv = v @ cols
+        if qv.shape == q.shape:
+            q *= qv
+        else:
+            q = q * qv
+    return q
 
 
 def _conjunctive_dense(arrays: Sequence[np.ndarray], n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -104,21 +113,62 @@ def _dense_from_focal(masks: np.ndarray, vals: np.ndarray, size: int) -> np.ndar
     return out
 
 
-def conjunctive_values(arrays: Sequence[np.ndarray]) -> np.ndarray:
-    """Smets's unnormalised conjunctive rule: ``q = Π q_j``; ``m(∅)`` is the conflict K."""
+#: Rows per block of the binary-frame kernel. Its temporaries (a few
+#: ``BINARY_BLOCK x 4`` arrays, allocated once) stay in cache and below the
+#: allocator's mmap threshold, which on a busy machine is worth far more than
+#: the few numpy calls per block.
+BINARY_BLOCK = 8192
+
+
+def _binary_blocked(arrays: Sequence[np.ndarray], normalized: bool) -> np.ndarray | None:
+    """Conjunctive (or Dempster) combination on a binary frame, block by block.
+
+    Returns ``(out, s)`` with ``s`` the non-empty mass of each row (Dempster)
+    or None where blocking does not apply: unequal (broadcasting) shapes or
+    fewer than two blocks of rows. Dempster rows with ``s = 0`` are NaN.
+    """
+    shape = arrays[0].shape
+    rows = math.prod(shape[:-1])
+    block = BINARY_BLOCK
+    if rows < 2 * block or any(a.shape != shape for a in arrays[1:]):
+        return None
+    flat = [a.reshape(rows, 4) for a in arrays]
+    cols = 3 if normalized else 4
+    qmat = np.ascontiguousarray(_BIN_Q[:, :cols])
+    mmat = np.ascontiguousarray(_BIN_M[:cols])
+    q = np.empty((block, cols))
+    t = np.empty((block, cols))
+    out = np.empty((rows, 4))
+    s = np.empty(rows) if normalized else None
+    with np.errstate(invalid="ignore", divide="ignore"):
+        for start in range(0, rows, block):
+            stop = min(start + block, rows)
+            qq, tt = q[: stop - start], t[: stop - start]
+            np.matmul(flat[0][start:stop], qmat, out=qq)
+            for v in flat[1:]:
+                np.matmul(v[start:stop], qmat, out=tt)
+                qq *= tt
+            o = out[start:stop]
+            np.matmul(qq, mmat, out=o)
+            if normalized:
+                ss = s[start:stop]
+                np.matmul(qq, _BIN_S, out=ss)
+                o /= ss[:, None]
+    if normalized:
+        out[:, 0] = 0.0
+        zero = s <= 0
+        if zero.any():
+            out[zero] = np.nan
+    else:
+        np.maximum(out[:, 0], 0.0, out=out[:, 0])
+    return out.reshape(shape)
+
+
+def _conjunctive(arrays: Sequence[np.ndarray]) -> np.ndarray:
     n = _n_of(arrays)
-    if len(arrays) == 1:
-        return np.array(arrays[0], dtype=np.float64)
     if n == 2:
-        qa, qb, qo = _binary_q(arrays)
-        out = np.empty(np.broadcast_shapes(*(a.shape for a in arrays)))
-        out[..., 3] = qo
-        out[..., 1] = qa - qo
-        out[..., 2] = qb - qo
-        total = arrays[0].sum(axis=-1)
-        for v in arrays[1:]:
-            total = total * v.sum(axis=-1)
-        out[..., 0] = np.maximum(total - qa - qb + qo, 0.0)
+        out = _binary_q(arrays, with_total=True) @ _BIN_M
+        np.maximum(out[..., 0], 0.0, out=out[..., 0])
         return out
     if _use_sparse(arrays, n):
         masks, vals = _fmt.sparse_conjunctive(list(arrays))
@@ -126,28 +176,48 @@ def conjunctive_values(arrays: Sequence[np.ndarray]) -> np.ndarray:
     return _conjunctive_dense(arrays, n)[0]
 
 
+def conjunctive_values(arrays: Sequence[np.ndarray]) -> np.ndarray:
+    """Smets's unnormalised conjunctive rule: ``q = Π q_j``; ``m(∅)`` is the conflict K."""
+    if len(arrays) == 1:
+        return np.array(arrays[0], dtype=np.float64)
+    out = _binary_blocked(arrays, normalized=False) if _n_of(arrays) == 2 else None
+    return _conjunctive(arrays) if out is None else out
+
+
+def _dempster(arrays: Sequence[np.ndarray], on_total_conflict: str,
+              sources: Sequence[str]) -> np.ndarray:
+    n = _n_of(arrays)
+    if n == 2 and len(arrays) > 1:
+        q = _binary_q(arrays)
+        s = q @ _BIN_S
+        zero = _check_total(s, on_total_conflict, "combine(rule='dempster')", sources)
+        out = q @ _BIN_M[:3]
+        out[..., 0] = 0.0
+        if zero.any():
+            with np.errstate(invalid="ignore", divide="ignore"):
+                out /= s[..., None]
+            out[zero] = np.nan
+        else:
+            out /= s[..., None]
+        return out
+    return normalize_values(_conjunctive(arrays) if len(arrays) > 1 else np.array(arrays[0]),
+                            on_total_conflict, "combine(rule='dempster')", sources)
+
+
 def dempster_values(arrays: Sequence[np.ndarray], *, on_total_conflict: str = "raise",
                     sources: Sequence[str] = ()) -> np.ndarray:
     """Dempster's rule: the conjunctive combination normalised by its non-empty mass."""
-    n = _n_of(arrays)
-    if n == 2 and len(arrays) > 1:
-        qa, qb, qo = _binary_q(arrays)
-        ma = qa - qo
-        mb = qb - qo
-        s = ma + mb + qo
-        zero = _check_total(s, on_total_conflict, "combine(rule='dempster')", sources)
-        out = np.empty(s.shape + (4,))
-        out[..., 0] = 0.0
-        with np.errstate(invalid="ignore", divide="ignore"):
-            inv = 1.0 / s
-            np.multiply(ma, inv, out=out[..., 1])
-            np.multiply(mb, inv, out=out[..., 2])
-            np.multiply(qo, inv, out=out[..., 3])
-        if np.any(zero):
-            out[zero] = np.nan
-        return out
-    return normalize_values(conjunctive_values(arrays), on_total_conflict,
-                            "combine(rule='dempster')", sources)
+    what = "combine(rule='dempster')"
+    _check_total(np.ones(()), on_total_conflict, what)          # validates the option
+    blocked = len(arrays) > 1 and _n_of(arrays) == 2
+    out = _binary_blocked(arrays, normalized=True) if blocked else None
+    if out is None:
+        return _dempster(arrays, on_total_conflict, sources)
+    if on_total_conflict == "raise":
+        bad = np.isnan(out[..., -1])       # only total conflict makes NaN from valid masses
+        if bad.any():
+            _check_total(np.where(bad, 0.0, 1.0), "raise", what, sources)
+    return out
 
 
 def disjunctive_values(arrays: Sequence[np.ndarray]) -> np.ndarray:
@@ -498,8 +568,7 @@ def _nonempty_sum(items: Sequence[Mass]) -> np.ndarray:
     arrays = [m.values for m in items]
     n = len(items[0].frame)
     if n == 2 and len(arrays) > 1:
-        qa, qb, qo = _binary_q(arrays)
-        return qa + qb - qo
+        return _binary_q(arrays) @ _BIN_S
     return conjunctive_values(arrays)[..., 1:].sum(axis=-1)
 
 

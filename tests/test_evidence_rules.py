@@ -441,3 +441,35 @@ def test_combined_mass_pickles_and_is_read_only():
     assert not out.values.flags.writeable
     back = pickle.loads(pickle.dumps(out))
     assert back.frame == f and back.allclose(out)
+
+
+# ---------------------------------------------------------------------------
+# block-wise processing of large binary batches equals whole-batch processing
+# ---------------------------------------------------------------------------
+@pytest.mark.parametrize("rule", ["dempster", "conjunctive"])
+@pytest.mark.parametrize("shape", [(9,), (3, 7)])
+def test_binary_blocks_equal_whole_batch(monkeypatch, rule, shape):
+    rng = np.random.default_rng(7)
+    f = ev.Frame(["a", "b"])
+    ms = [ev.Mass(f, _dirichlet(rng, shape, 4, empty=True)) for _ in range(3)]
+    whole = ev.combine(ms, rule=rule).values
+    monkeypatch.setattr(_rules, "BINARY_BLOCK", 2)
+    assert _rules._binary_blocked([m.values for m in ms], rule == "dempster") is not None
+    np.testing.assert_allclose(ev.combine(ms, rule=rule).values, whole, atol=1e-15)
+    # broadcasting inputs are not blocked, and still agree
+    mixed = ms[:2] + [ms[2][(0,) * len(shape)]]
+    assert _rules._binary_blocked([m.values for m in mixed], True) is None
+    np.testing.assert_allclose(ev.combine(mixed, rule=rule).values[(0,) * len(shape)],
+                               whole[(0,) * len(shape)], atol=1e-15)
+
+
+def test_blockwise_total_conflict_reports_global_positions(monkeypatch):
+    monkeypatch.setattr(_rules, "BINARY_BLOCK", 2)
+    f = ev.Frame(["a", "b"])
+    a = np.tile([0.0, 0.5, 0.0, 0.5], (9, 1))
+    a[[1, 6]] = [0, 1, 0, 0]
+    with pytest.raises(TotalConflictError) as info:
+        ev.combine(ev.Mass(f, a), ev.Mass.categorical(f, "b", (9,)))
+    assert info.value.positions == ((1,), (6,))
+    out = ev.combine(ev.Mass(f, a), ev.Mass.categorical(f, "b", (9,)), on_total_conflict="nan")
+    assert np.isnan(out.values[[1, 6]]).all() and not np.isnan(out.values[[0, 2, 3, 4, 5, 7, 8]]).any()
