@@ -96,6 +96,10 @@ def _decide(frame: Frame, values: np.ndarray, method: str) -> np.ndarray:
     factor), so it is one matrix product: ``Σ_{A ∋ ω} m(A) / |A|``.
     """
     betp, member, singletons = _scores(len(frame))
+    if len(frame) == 2 and method in ("pignistic", "belief", "plausibility"):
+        # on a binary frame all three pick the singleton with the larger mass: no argmax needed
+        out = (values[..., 2] > values[..., 1]).astype(np.int64)
+        return np.where(values[..., -1] >= 1.0, -1, out)
     if method == "pignistic":
         score = values @ betp
     elif method == "belief":
@@ -128,6 +132,23 @@ def _from_commonality(q: np.ndarray) -> np.ndarray:
         m[..., 3] = q[..., 3]
         return m
     return _fmt.mobius_sup(q)
+
+
+@functools.lru_cache(maxsize=32)
+def _nonempty_signs(size: int) -> np.ndarray:
+    """``(-1)^(|A|+1)`` for ``A ≠ ∅`` and 0 for ∅: ``Σ_{A≠∅} m(A) = q · signs``."""
+    card = np.zeros(size, dtype=np.int64)
+    for i in range(size.bit_length() - 1):
+        card += (np.arange(size) >> i) & 1
+    signs = np.where(card % 2 == 1, 1.0, -1.0)
+    signs[0] = 0.0
+    signs.flags.writeable = False
+    return signs
+
+
+def _conflict_from_q(q: np.ndarray) -> np.ndarray:
+    """K = 1 − Σ_{A≠∅} m(A) of the conjunctive combination whose commonality is ``q``, in [0, 1]."""
+    return np.clip(1.0 - q @ _nonempty_signs(q.shape[-1]), 0.0, 1.0)
 
 
 def _dempster_from_q(q: np.ndarray, names: Sequence[str], where: str,
@@ -800,11 +821,8 @@ class Fusion:
             return Ks[self._output]  # one node reads every source: its K is the overall K
         q = _commonality(arrays[0])
         for a in arrays[1:]:
-            q = q * _commonality(a)
-        m = _from_commonality(q)
-        m[..., 0] = 0.0
-        np.maximum(m, 0.0, out=m)
-        return np.clip(1.0 - m.sum(axis=-1), 0.0, 1.0)
+            q *= _commonality(a)
+        return _conflict_from_q(q)
 
     # -- batch ---------------------------------------------------------------------
     def run(self, inputs: Mapping[str, Any], dropout: Any = None, lengths: Any = None, *,
@@ -1009,10 +1027,7 @@ class Fusion:
         prev[..., 1:, :] = fused[..., :-1, :]
         prev = mask_values(prev, reset)
         q_raw *= _commonality(prev)
-        m_all = _from_commonality(q_raw)
-        m_all[..., 0] = 0.0
-        np.maximum(m_all, 0.0, out=m_all)
-        K = np.clip(1.0 - m_all.sum(axis=-1), 0.0, 1.0)
+        K = _conflict_from_q(q_raw)
         last = W[..., -1, :]
         new_carry = (np.where(Z[..., -1, :], 0.0, last), Z[..., -1, :].copy(), fused[..., -1, :].copy())
         return fused, K, prev, new_carry

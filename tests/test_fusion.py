@@ -385,3 +385,15 @@ def test_fusion_makes_dropped_frames_vacuous_even_if_the_source_does_not():
         np.testing.assert_array_equal(trace.sources["kinect"].values[2:5], np.tile([0, 0, 0, 1.0], (3, 1)))
         out = Fusion(F, [srcs[0], srcs[2]]).run({"epoc": xs["epoc"][2:5], "myo": xs["myo"][2:5]})
         np.testing.assert_allclose(trace.fused.values[2:5], out.fused.values, rtol=1e-12)
+
+
+@pytest.mark.parametrize("config", sorted(CONFIGS))
+def test_conflict_is_the_core_conflict_of_the_discounted_inputs(config):
+    srcs, kw = CONFIGS[config]()
+    T = 15
+    mask = np.random.default_rng(3).random((2, T, len(srcs))) < 0.2
+    trace = Fusion(F, srcs, **kw).run(inputs((2,), T), dropout=mask, lengths=np.array([15, 11]))
+    disc = kw.get("discount", {})
+    # a source's own mass already includes its own discount (the recursion's reliability)
+    masses = [trace.sources[s].discount(disc.get(s, 1.0)) for s in trace.source_names]
+    np.testing.assert_allclose(trace.conflict, ev.conflict(masses), rtol=1e-10, atol=1e-12)
