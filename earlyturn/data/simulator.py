@@ -59,7 +59,7 @@ from scipy.signal import lfilter
 from context.workflow import abdominal_incision_closure
 
 from .channels import EEG_LABELS, STREAM_ORDER, STREAMS
-from .recordings import Events, Recording, write_events, write_recording
+from .recordings import Events, Recording, _atomic_write_text, write_recording
 from .xdf import XDFStream
 
 __all__ = ["SIMULATOR_VERSION", "SimulatorParams", "SubjectStyle", "simulate", "simulate_trial",
@@ -72,8 +72,8 @@ SIMULATOR_VERSION = "1.0"
 CUES: tuple[str, ...] = ("torso", "gaze", "arm", "speech", "hand")
 
 #: Operating-state events that resemble partial cues.
-DISTRACTORS: tuple[str, ...] = ("glance", "look_up", "posture", "reach", "handback", "receive", "talk",
-                                "nurse_voice", "clatter")
+DISTRACTORS: tuple[str, ...] = ("glance", "look_up", "posture", "reach", "handback", "receive",
+                                "talk", "nurse_voice", "clatter")
 
 _FS = 100.0  # latent grid, Hz: above every motion bandwidth we model (< 5 Hz)
 
@@ -344,9 +344,11 @@ def _request_cues(D: float, style: SubjectStyle, rng: np.random.Generator, p: Si
 def _distractors(tr: _Trial, style: SubjectStyle, rng: np.random.Generator, p: SimulatorParams
                  ) -> None:
     sc = style.distractor_scale
-    rates = {"glance": p.rate_glance, "look_up": p.rate_look_up, "posture": p.rate_posture, "reach": p.rate_reach,
+    rates = {"glance": p.rate_glance, "look_up": p.rate_look_up, "posture": p.rate_posture,
+             "reach": p.rate_reach,
              "talk": p.rate_talk, "nurse_voice": p.rate_nurse_voice, "clatter": p.rate_clatter}
-    lengths = {"glance": (0.4, 1.2), "look_up": (0.6, 2.0), "posture": (1.0, 3.0), "reach": (0.8, 1.6),
+    lengths = {"glance": (0.4, 1.2), "look_up": (0.6, 2.0), "posture": (1.0, 3.0),
+               "reach": (0.8, 1.6),
                "talk": (0.5, 2.5), "nurse_voice": (0.5, 2.0), "clatter": (0.08, 0.3),
                "handback": (0.8, 1.4), "receive": (0.7, 1.2)}
     out = tr.distractors
@@ -799,8 +801,6 @@ def simulate_trial(style: SubjectStyle, trial: int, seed: np.random.SeedSequence
 def _write_cues(path: Path, cues: list[tuple[float, float, str, str, str]]) -> None:
     lines = ["onset\tduration\tname\tkind\tevent"]
     lines += [f"{a:.4f}\t{d:.4f}\t{n}\t{k}\t{e}" for a, d, n, k, e in cues]
-    from .recordings import _atomic_write_text
-
     _atomic_write_text(path, "\n".join(lines) + "\n")
 
 
