@@ -173,6 +173,9 @@ def test_push_errors_name_the_stream():
         al.push("Nope", np.zeros((1, 1)), [0.0])
     with pytest.raises(ValueError, match=r"stream 'Myo-EMG' must have shape \(2, 8\)"):
         al.push("Myo-EMG", np.zeros((2, 7)), [0.0, 0.1])
+    with pytest.raises(ValueError, match=r"'timestamps' of stream 'Myo-EMG' must be finite, "
+                                         r"got nan at sample 1"):
+        al.push("Myo-EMG", np.zeros((2, 8)), [0.0, np.nan])
 
 
 def test_dropout_ignores_held_slow_channels_and_partial_is_flagged():

@@ -101,6 +101,7 @@ def test_cues_show_in_the_channels_a_sensor_would_show_them(trial):
         off = np.interp(s.timestamps, s.clock_times, s.clock_values)
         synced[n] = XDFStream(n, s.type, s.srate, s.labels, s.timestamps + off, s.values)
     a = align(Recording(synced, rec.events, rec.start, rec.duration))
+    assert a.channels == CHANNELS and a.frames.shape[1] == 50          # the paper's channel set
     f = a.frames.astype(np.float64)
     T = f.shape[0]
 

@@ -185,6 +185,10 @@ class FrameAligner:
         if v.ndim != 2 or v.shape != (ts.shape[0], st.spec.channel_count):
             raise ValueError(f"FrameAligner.push: 'samples' of stream {stream!r} must have shape "
                              f"({ts.shape[0]}, {st.spec.channel_count}), got {v.shape}")
+        if not np.isfinite(ts).all():
+            bad = int(np.flatnonzero(~np.isfinite(ts))[0])
+            raise ValueError(f"FrameAligner.push: 'timestamps' of stream {stream!r} must be "
+                             f"finite, got {ts[bad]} at sample {bad}")
         if len(ts):
             st.ts.append(ts)
             st.vals.append(v)

@@ -273,6 +273,8 @@ class Recording:
             if s.labels != spec.labels:
                 raise RecordingError(where, f"stream {name!r}", f"channel labels must be "
                                      f"{spec.labels}, got {s.labels}")
+            if not np.isfinite(s.timestamps).all():
+                raise RecordingError(where, f"stream {name!r}", "timestamps must be finite")
         if not np.isfinite(self.duration) or self.duration <= 0:
             raise RecordingError(where, "duration", f"must be > 0 s, got {self.duration}")
         self.events.check_within(self.duration, self.events.path or where)
