@@ -77,8 +77,8 @@ class StreamSpec:
         name is ``f"{sensor}.{label}"``.
     kinds : tuple of str
         Aggregation kind of each channel, keys of :data:`AGGREGATION`.
-    units : str
-        Physical unit of every channel of the stream.
+    units : str or tuple of str
+        Physical unit of every channel, or one per channel.
     max_gap : float
         For ``kind == "slow"``: the longest time in seconds a held value stays
         valid; a frame farther than this from the last sample is a dropout.
@@ -90,17 +90,27 @@ class StreamSpec:
     srate: float
     labels: tuple[str, ...]
     kinds: tuple[str, ...]
-    units: str
+    units: str | tuple[str, ...]
     max_gap: float = 0.0
 
     def __post_init__(self) -> None:
         if len(self.kinds) != len(self.labels):
             raise ValueError(f"StreamSpec {self.name!r}: 'kinds' must have one entry per "
                              f"label ({len(self.labels)}), got {len(self.kinds)}")
+        if not isinstance(self.units, str) and len(self.units) != len(self.labels):
+            raise ValueError(f"StreamSpec {self.name!r}: 'units' must be one string or one "
+                             f"per label ({len(self.labels)}), got {len(self.units)}")
         bad = [k for k in self.kinds if k not in AGGREGATION]
         if bad:
             raise ValueError(f"StreamSpec {self.name!r}: unknown kinds {bad}; "
                              f"expected keys of AGGREGATION {tuple(AGGREGATION)}")
+
+    @property
+    def channel_units(self) -> tuple[str, ...]:
+        """Unit of each channel, shape (C,)."""
+        if isinstance(self.units, str):
+            return (self.units,) * len(self.labels)
+        return tuple(self.units)
 
     @property
     def channels(self) -> tuple[str, ...]:
@@ -130,7 +140,7 @@ STREAMS: dict[str, StreamSpec] = {
                    tuple(f"orientation_{a}" for a in _XYZ)
                    + tuple(f"acceleration_{a}" for a in _XYZ)
                    + tuple(f"gyroscope_{a}" for a in _XYZ),
-                   ("angle",) * 3 + ("motion",) * 6, "deg | g | deg/s"),
+                   ("angle",) * 3 + ("motion",) * 6, ("deg",) * 3 + ("g",) * 3 + ("deg/s",) * 3),
         StreamSpec("Myo-EMG", "myo", "EMG", 200.0,
                    tuple(f"emg_{i}" for i in range(1, 9)), ("emg",) * 8, "a.u. (int8)"),
         # Emotiv Epoc headset: EEG and head gyro at 128 Hz, affective suite at 2 Hz.
@@ -146,7 +156,8 @@ STREAMS: dict[str, StreamSpec] = {
         StreamSpec("Kinect-Body", "kinect", "MoCap", 30.0,
                    ("lean_x", "lean_y",
                     "left_hand_x", "left_hand_y", "left_hand_z",
-                    "right_hand_x", "right_hand_y", "right_hand_z"), ("motion",) * 8, "deg | m"),
+                    "right_hand_x", "right_hand_y", "right_hand_z"), ("motion",) * 8,
+                   ("deg",) * 2 + ("m",) * 6),
         StreamSpec("Kinect-Audio", "kinect", "Audio", 30.0, ("audio",), ("audio",),
                    "amplitude [0, 1]"),
     )

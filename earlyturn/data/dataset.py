@@ -58,7 +58,8 @@ def write_description(root: str | os.PathLike, *, name: str, simulated: bool,
         "channel_sensors": list(channel_sensors()),
         "streams": {n: {"sensor": STREAMS[n].sensor, "type": STREAMS[n].type,
                         "srate": STREAMS[n].srate, "labels": list(STREAMS[n].labels),
-                        "kinds": list(STREAMS[n].kinds), "units": STREAMS[n].units}
+                        "kinds": list(STREAMS[n].kinds),
+                        "units": list(STREAMS[n].channel_units)}
                     for n in STREAM_ORDER},
     }
     desc.update(dict(extra or {}))

@@ -631,8 +631,8 @@ def _render(tr: _Trial, style: SubjectStyle, L: dict[str, np.ndarray], trial: in
             if len(sent) else np.zeros(0)
         cv = o + d * (ct + o) + rng.normal(0, 2e-5, ct.shape)
         streams.append(XDFStream(name, spec.type, spec.srate, spec.labels, sent,
-                                 vals.astype(np.float32), ct, cv, units=(spec.units,) *
-                                 spec.channel_count, source_id=f"sim-{name.lower()}",
+                                 vals.astype(np.float32), ct, cv, units=spec.channel_units,
+                                 source_id=f"sim-{name.lower()}",
                                  desc={"manufacturer": {"myo": "Thalmic Labs", "epoc": "Emotiv",
                                                         "kinect": "Microsoft"}[spec.sensor],
                                        "simulated": "true"}))
