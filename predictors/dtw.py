@@ -454,7 +454,10 @@ def _window(window: Any, owner: str) -> int:
 def _n_jobs(n_jobs: Any, work: int, owner: str) -> int:
     """Threads to use: ``None`` or ``-1`` = all cores; never more than the work items."""
     if n_jobs is None or n_jobs == -1:
-        n = os.cpu_count() or 1
+        try:
+            n = len(os.sched_getaffinity(0))  # the cores this process may use
+        except AttributeError:  # pragma: no cover - not on Linux
+            n = os.cpu_count() or 1
     elif isinstance(n_jobs, (int, np.integer)) and not isinstance(n_jobs, bool) and n_jobs >= 1:
         n = int(n_jobs)
     else:
