@@ -107,9 +107,15 @@ def main() -> None:
     trace = fusion.run({}, dropout=mask, n_frames=T)
     # the bare work: one 5-way Dempster combination + its conflict over the same masses
     masses = [trace.sources[s].discount(1.0) for s in trace.source_names]
-    t_fusion, t_combine, t_conflict = paired([lambda: fusion.run({}, dropout=mask, n_frames=T),
-                                              lambda: ev.combine(masses), lambda: ev.conflict(masses)],
-                                             args.repeat)
+    state = FusionState(batch_shape=(T,))
+
+    def sources_only() -> None:  # the sources' own batch work, as the fusion calls them
+        for j, s in enumerate(fusion.sources[:-1]):
+            s.evaluate(None, mask=mask[:, j], state=state)
+
+    t_fusion, t_combine, t_conflict, t_src = paired(
+        [lambda: fusion.run({}, dropout=mask, n_frames=T), lambda: ev.combine(masses),
+         lambda: ev.conflict(masses), sources_only], args.repeat)
     t_bare = t_combine + t_conflict
 
     # the same fusion without recursion goes through the batch combine path
@@ -153,6 +159,8 @@ def main() -> None:
         ("batch, 5 sources (paper: 3 sensors + context + recursion), 100k frames",
          f"{t_fusion * 1e3:.1f} ms", f"bare combine+conflict of the 5 masses: {t_bare * 1e3:.1f} ms",
          f"{t_fusion / t_bare:.2f}x", "<= 2x"),
+        ("  same, net of the sources' own evaluate()", f"{(t_fusion - t_src) * 1e3:.1f} ms",
+         f"sources' own evaluate(): {t_src * 1e3:.1f} ms", f"{(t_fusion - t_src) / t_bare:.2f}x", "<= 2x"),
         ("batch, 4 sources (no recursion)", f"{t_plain * 1e3:.1f} ms",
          f"bare combine+conflict of the 4 masses: {t_bare4 * 1e3:.1f} ms", f"{t_plain / t_bare4:.2f}x", "-"),
         (f"batch, discounted recursion (loop over time), {Tl} frames", f"{t_loop * 1e3:.1f} ms",

@@ -122,6 +122,18 @@ def _commonality(v: np.ndarray) -> np.ndarray:
     return _fmt.zeta_sup(v)
 
 
+def _commonality_t(v: np.ndarray) -> np.ndarray:
+    """:func:`_commonality` of ``v`` ``(..., C, 2**n)``, laid out subset-major: ``(..., 2**n, C)``."""
+    if v.shape[-1] == 4:
+        q = np.empty(v.shape[:-2] + (4, v.shape[-2]))
+        q[..., 0, :] = 1.0
+        np.add(v[..., 1], v[..., 3], out=q[..., 1, :])
+        np.add(v[..., 2], v[..., 3], out=q[..., 2, :])
+        q[..., 3, :] = v[..., 3]
+        return q
+    return np.ascontiguousarray(np.swapaxes(_fmt.zeta_sup(v), -1, -2))
+
+
 def _from_commonality(q: np.ndarray) -> np.ndarray:
     """The inverse of :func:`_commonality` for the non-empty subsets (entry ∅ is left undefined)."""
     if q.shape[-1] == 4:
@@ -963,6 +975,9 @@ class Fusion:
         normalised log-commonality is ``carry``). A zero commonality anywhere
         in the window zeroes that subset. Returns (fused, K, the recursion's
         own mass = previous fused mass, vacuous where dropped, new carry).
+
+        The block works subset-major, ``(*lead, 2**n, C)``, so that every pass
+        along time (cumulative sums, running maxima) reads contiguous memory.
         """
         r = self._recursive[0]
         j = self._names.index(r)
@@ -973,40 +988,35 @@ class Fusion:
         lead, C = shape[:-1], shape[-1]
         size = self.frame.size
         c_log, c_zero, c_prev = carry
-        q_raw = _commonality(sl[keys[0]]) if keys else np.ones(shape + (size,))
+        q_raw = _commonality_t(sl[keys[0]]) if keys else np.ones(lead + (size, C))
         for k in keys[1:]:
-            q_raw *= _commonality(sl[k])
-        q = q_raw[..., 1:]  # non-empty subsets only: Dempster's normalisation rescales them together
+            q_raw *= _commonality_t(sl[k])
+        q = q_raw[..., 1:, :]  # non-empty subsets only: Dempster's normalisation rescales them together
         zero = q <= 0.0
         W = np.zeros(q.shape)
         np.log(q, out=W, where=~zero)
-        np.cumsum(W, axis=-2, out=W)
+        np.cumsum(W, axis=-1, out=W)
         ar = np.arange(C)
         reset = mask[..., j]
         start = np.maximum.accumulate(np.where(reset, ar, -1), axis=-1)  # -1: window began before
-        before = start - 1
-        if lead:
-            flat = W.reshape((-1, C, size - 1))
-            rows = np.arange(flat.shape[0])[:, None]
-            S0 = flat[rows, np.maximum(before, 0).reshape((-1, C))].reshape(W.shape)
-        else:
-            S0 = W[np.maximum(before, 0)]
-        cont = (start < 0)[..., None]
-        S0 = np.where((before >= 0)[..., None], S0, 0.0)
+        before = np.maximum(start - 1, 0)
+        S0 = np.take_along_axis(W, np.broadcast_to(before[..., None, :], W.shape), axis=-1)
+        S0[np.broadcast_to((start < 1)[..., None, :], W.shape)] = 0.0
         W -= S0
-        W += np.where(cont, c_log[..., None, :], 0.0)
-        Z = cont & c_zero[..., None, :]
+        cont = (start < 0)[..., None, :]
+        W += np.where(cont, c_log[..., :, None], 0.0)
+        Z = cont & c_zero[..., :, None]
         if np.any(zero):
-            all_zero = zero.all(axis=-2)
-            if np.array_equal(all_zero, zero.any(axis=-2)):
+            all_zero = zero.all(axis=-1)
+            if np.array_equal(all_zero, zero.any(axis=-1)):
                 # every subset is zero throughout the block or never (e.g. q(Ω) of Bayesian masses)
-                Z |= all_zero[..., None, :]
+                Z |= all_zero[..., None]
             else:
-                last_zero = np.maximum.accumulate(np.where(zero, ar[:, None], -1), axis=-2)
-                Z |= last_zero >= np.maximum(start, 0)[..., None]
+                last_zero = np.maximum.accumulate(np.where(zero, ar, -1), axis=-1)
+                Z |= last_zero >= np.maximum(start, 0)[..., None, :]
         np.copyto(W, -np.inf, where=Z)
-        mx = W.max(axis=-1, keepdims=True)
-        dead = ~np.isfinite(mx[..., 0])
+        mx = W.max(axis=-2)
+        dead = ~np.isfinite(mx)
         if np.any(dead):
             names = self._inputs(self._output)
             pos = [tuple(int(i) for i in p[:-1]) + (int(p[-1]) + c0,) for p in np.argwhere(dead)]
@@ -1014,22 +1024,24 @@ class Fusion:
                 f"Fusion.run: total conflict (K = 1) between {', '.join(names)} at (*lead, t) = "
                 f"{', '.join(map(str, pos[:10]))}{' ...' if len(pos) > 10 else ''}: Dempster's "
                 "rule is undefined there.", positions=pos, sources=names)
-        W -= mx
-        Q = np.empty(shape + (size,))
-        Q[..., 0] = 0.0
-        np.exp(W, out=Q[..., 1:])
-        fused = _from_commonality(Q)
-        fused[..., 0] = 0.0
-        np.maximum(fused, 0.0, out=fused)
-        fused /= fused.sum(axis=-1, keepdims=True)
+        W -= mx[..., None, :]
+        Qt = np.empty(lead + (size, C))
+        Qt[..., 0, :] = 0.0
+        np.exp(W, out=Qt[..., 1:, :])
+        fused_t = _from_commonality(np.moveaxis(Qt, -2, -1))  # back to (*lead, C, 2**n)
+        fused_t[..., 0] = 0.0
+        np.maximum(fused_t, 0.0, out=fused_t)
+        fused_t /= fused_t.sum(axis=-1, keepdims=True)
+        fused = fused_t
         prev = np.empty(shape + (size,))
         prev[..., 0, :] = c_prev
         prev[..., 1:, :] = fused[..., :-1, :]
         prev = mask_values(prev, reset)
-        q_raw *= _commonality(prev)
-        K = _conflict_from_q(q_raw)
-        last = W[..., -1, :]
-        new_carry = (np.where(Z[..., -1, :], 0.0, last), Z[..., -1, :].copy(), fused[..., -1, :].copy())
+        q_raw *= _commonality_t(prev)
+        K = np.clip(1.0 - np.einsum("...ac,a->...c", q_raw, _nonempty_signs(size)), 0.0, 1.0)
+        last = W[..., :, -1]
+        zl = Z[..., :, -1]
+        new_carry = (np.where(zl, 0.0, last), zl.copy(), fused[..., -1, :].copy())
         return fused, K, prev, new_carry
 
     def _run_loop(self, vals: dict[str, np.ndarray], own: dict[str, np.ndarray], mask: np.ndarray,

@@ -397,3 +397,26 @@ def test_conflict_is_the_core_conflict_of_the_discounted_inputs(config):
     # a source's own mass already includes its own discount (the recursion's reliability)
     masses = [trace.sources[s].discount(disc.get(s, 1.0)) for s in trace.source_names]
     np.testing.assert_allclose(trace.conflict, ev.conflict(masses), rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("lead", [(), (2,)])
+def test_recursion_on_a_three_hypothesis_frame(lead, monkeypatch):
+    import evidence.fusion as fusion_module
+    f3 = ev.Frame(["idle", "operating", "requesting"])
+    rng = np.random.default_rng(12)
+    T = 30
+
+    def dirichlet_mass(x):
+        v = np.abs(x[..., :8]) + 1e-3
+        v[..., 0] = 0.0
+        return v / v.sum(axis=-1, keepdims=True)
+
+    srcs = [FunctionSource("a", f3, dirichlet_mass), FunctionSource("b", f3, dirichlet_mass),
+            TemporalRecursion(frame=f3)]
+    xs = {"a": rng.normal(size=lead + (T, 8)), "b": rng.normal(size=lead + (T, 8))}
+    mask = rng.random(lead + (T, 3)) < 0.2
+    monkeypatch.setattr(fusion_module, "_BLOCK", 8 * max(1, int(np.prod(lead))))
+    fast = Fusion(f3, srcs).run(xs, dropout=mask)
+    slow = Fusion(f3, srcs[:2] + [NoFastRecursion(frame=f3)]).run(xs, dropout=mask)
+    assert fast.allclose(slow, rtol=1e-10, atol=1e-12)
+    assert fast.allclose(Fusion(f3, srcs).run_streaming(xs, dropout=mask), rtol=1e-10, atol=1e-12)
