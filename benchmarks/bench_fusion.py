@@ -29,13 +29,13 @@ import numpy as np
 import evidence as ev
 from context.recursion import TemporalRecursion
 from context.task_progress import TaskProgress
-from evidence.sources import EvidenceSource, FusionState
+from evidence.sources import EvidenceSource, FusionState, mask_values
 
 F = ev.Frame(["operating", "requesting"])
 
 
 class Precomputed(EvidenceSource):
-    """A sensor whose masses are given: evaluate returns them, step reads one frame."""
+    """A sensor whose masses are given: evaluate returns them (vacuous where masked), step reads one frame."""
 
     streaming = True
     needs_input = False
@@ -46,7 +46,9 @@ class Precomputed(EvidenceSource):
         self._t = 0
 
     def evaluate(self, x: Any, *, mask: Any = None, state: FusionState | None = None) -> ev.Mass:
-        return self._mass
+        if mask is None or not mask.any():
+            return self._mass
+        return ev.Mass(self.frame, mask_values(self.values, mask), validate=False)  # dropped: vacuous
 
     def reset(self, lead: tuple[int, ...] = ()) -> None:
         self._t = 0

@@ -805,9 +805,14 @@ class Fusion:
         rule = self._graph.nodes[node]["rule"]
         if rule in ("dempster", "conjunctive"):
             # the conjunctive rules are products of commonalities: one pass, K comes with it
-            q = _commonality(masses[keys[0]])
-            for k in keys[1:]:
-                q = q * _commonality(masses[k])
+            first = masses[keys[0]]
+            if first.size <= 256 and len(keys) > 2:
+                # one frame of a stream: a single transform of the stacked inputs costs fewer calls
+                q = _commonality(np.stack(np.broadcast_arrays(*(masses[k] for k in keys)))).prod(axis=0)
+            else:
+                q = _commonality(first)
+                for k in keys[1:]:
+                    q = q * _commonality(masses[k])
             if rule == "dempster":
                 return _dempster_from_q(q, self._labels[node], f"{where}, node {node!r}", t0)
             m = _from_commonality(q)
