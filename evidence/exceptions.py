@@ -18,7 +18,9 @@ Raised outside this package, on the same base (so one ``except EvidenceError``
 catches every earlyturn error): ``predictors.segments.InvalidSegmentsError``
 (malformed segments arrays or file), ``predictors.evaluation.EvaluationError``
 (data or model output that cannot be evaluated) and
-``predictors.stats.StatsInputError`` (tables the ANOVA or Tukey cannot run on).
+``predictors.stats.StatsInputError`` (tables the ANOVA or Tukey cannot run on)
+and ``predictors.lstm.ModelFileError`` (an unreadable or corrupted model file,
+or one whose shapes do not match its configuration).
 
 The conflict K and the weight of conflict ``-log(1 - K)`` are two different
 quantities with two different names (:func:`evidence.conflict` and
