@@ -60,24 +60,28 @@ def validate_values(values: np.ndarray, frame: Frame, owner: str = "Mass",
             f"The {param!r} parameter of {owner} must have shape batch_shape + (2**{n},) = "
             f"(..., {frame.size}) for {frame!r} (subset bitmask on the last axis, bit i <-> "
             f"frame[i]). Got shape {values.shape} instead.")
-    finite = np.isfinite(values)
-    if not finite.all():
-        pos = _first_bad(~finite)
-        raise InvalidMassError(
-            f"The {param!r} parameter of {owner} must be finite. Got {float(values[pos])!r} at index "
-            f"{pos} (subset {frame.format(pos[-1])}).")
-    neg = values < 0
-    if neg.any():
+    # Two reductions in the common case: the row sums (NaN/inf propagate into
+    # them) and the minimum; the element-wise searches run only on failure.
+    ones = np.ones(frame.size)
+    sums = values @ ones
+    if not np.all(np.isfinite(sums)):
+        finite = np.isfinite(values)
+        if not finite.all():
+            pos = _first_bad(~finite)
+            raise InvalidMassError(
+                f"The {param!r} parameter of {owner} must be finite. Got {float(values[pos])!r} "
+                f"at index {pos} (subset {frame.format(pos[-1])}).")
+    if values.size and values.min() < 0:
         worst = values.min()
         if worst < -NEG_TOL:
             pos = _first_bad(values == worst)
             raise InvalidMassError(
-                f"The {param!r} parameter of {owner} must be non-negative. Got {float(worst)!r} at index "
-                f"{pos} (subset {frame.format(pos[-1])}).")
-        values[neg] = 0.0
-    sums = values.sum(axis=-1)
+                f"The {param!r} parameter of {owner} must be non-negative. Got {float(worst)!r} "
+                f"at index {pos} (subset {frame.format(pos[-1])}).")
+        values[values < 0] = 0.0
+        sums = values @ ones
     bad = np.abs(sums - 1.0) > SUM_TOL
-    if np.any(bad):
+    if bad.any():
         pos = _first_bad(np.atleast_1d(bad)) if sums.ndim else ()
         got = sums[pos] if sums.ndim else sums
         raise InvalidMassError(
