@@ -635,7 +635,7 @@ class LiveFusion:
             ts, v = ts[ok], v[ok]
         if not len(ts):
             return
-        prev = np.concatenate([[feed.last_ts], np.maximum.accumulate(ts)[:-1]])
+        prev = np.maximum.accumulate(np.concatenate([[feed.last_ts], ts]))[:-1]
         feed.non_monotonic += int((ts < prev).sum())
         feed.last_ts = max(feed.last_ts, float(ts.max()))
         feed.samples += len(ts)
@@ -933,6 +933,26 @@ class LiveSession:
         self._outlet = pylsl.StreamOutlet(info)
 
     # -- running ----------------------------------------------------------------------------
+    def start(self) -> LiveFusion:
+        """Resolve (if not yet), fix the session clock, build the engine, open the outlet.
+
+        Called by :meth:`run`; call it first to attach a consumer to the outlet
+        before the first frame. Returns the engine.
+        """
+        pylsl = self.pylsl
+        if all(s.inlet is None for s in self._inlets.values()):
+            self.connect()
+        if self._sim is not None:
+            self._t0_local, self._speed = self._sim
+            start = self._sim[0]
+        else:
+            self._t0_local, self._speed = pylsl.local_clock(), 1.0
+            start = self._t0_local
+        self.engine = LiveFusion(self.model, start, timeout=self.config.timeout,
+                                 grace=self.config.grace, window=self.config.window)
+        self._make_outlet()
+        return self.engine
+
     def run(self, duration: float | None = None, *, max_frames: int | None = None,
             stop: threading.Event | None = None,
             on_frame: Callable[[LiveFrame], None] | None = None,
@@ -958,19 +978,8 @@ class LiveSession:
         LiveSummary
         """
         pylsl = self.pylsl
-        if all(s.inlet is None for s in self._inlets.values()):
-            self.connect()
-        self._host = socket.gethostname()
-        sim = self._sim
-        if sim is not None:
-            self._t0_local, self._speed = sim
-            start = sim[0]
-        else:
-            self._t0_local, self._speed = pylsl.local_clock(), 1.0
-            start = self._t0_local
-        self.engine = LiveFusion(self.model, start, timeout=self.config.timeout,
-                                 grace=self.config.grace, window=self.config.window)
-        self._make_outlet()
+        if self.engine is None:
+            self.start()
         limit = max_frames if max_frames is not None else (
             None if duration is None else int(math.floor(duration * self.engine.rate + 1e-9)))
         frames: list[LiveFrame] = []
@@ -1084,7 +1093,7 @@ class LiveSession:
             vals = np.concatenate(slot.vals) if slot.vals else np.zeros((0, spec.channel_count),
                                                                        np.float32)
             streams.append(XDFStream(spec.name, spec.type, spec.srate, spec.labels, ts, vals,
-                                     units=(spec.units,) * spec.channel_count,
+                                     units=tuple(spec.channel_units),
                                      source_id=slot.source_id or spec.name))
         labels = output_labels(self.sensors, self.hypothesis)
         streams.append(XDFStream(self.config.output_name, "Belief", e.rate, labels,

@@ -195,10 +195,11 @@ class StreamSim:
                                 spec.srate, pylsl.cf_float32,
                                 f"earlyturn-sim:{spec.name}{self.suffix}")
         chans = info.desc().append_child("channels")
+        units = dict(zip(spec.labels, spec.channel_units))
         for lab in s.labels:
             c = chans.append_child("channel")
             c.append_child_value("label", lab)
-            c.append_child_value("unit", spec.units)
+            c.append_child_value("unit", units.get(lab, ""))
         meta = info.desc().append_child(SIM_DESC)
         meta.append_child_value("session_start", repr(self.session_start))
         meta.append_child_value("speed", repr(self.speed))

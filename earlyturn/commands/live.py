@@ -2,8 +2,8 @@
 
 ``register(app)`` adds them to the typer app of :mod:`earlyturn.cli`. Both
 confine Lab Streaming Layer to this machine unless ``--lsl-config`` names
-another ``lsl_api.cfg`` (the default is the loopback file shipped in the
-package, :data:`earlyturn.live.LOOPBACK_CONFIG`). Documented in ``docs/live.md``.
+another ``lsl_api.cfg``, or the environment's ``LSLAPICFG`` does (the default
+is the loopback file shipped in the package, :data:`earlyturn.live.LOOPBACK_CONFIG`). Documented in ``docs/live.md``.
 """
 
 from __future__ import annotations
@@ -46,7 +46,7 @@ def live_cmd(
     output: str = typer.Option(None, "--output-name", help="Name of the belief outlet "
                                "(default earlyturn-belief)."),
     lsl_config: Path = typer.Option(None, "--lsl-config", help="lsl_api.cfg to use (default: "
-                                    "the package's loopback-only file)."),
+                                    "$LSLAPICFG, else the package's loopback-only file)."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No per-second status lines."),
 ) -> None:
     """Fuse the sensors' LSL streams live at 20 Hz and publish the belief on an LSL outlet."""
@@ -55,7 +55,7 @@ def live_cmd(
     from rich.console import Console
 
     from earlyturn.experiments import ExperimentError
-    from earlyturn.live import LOOPBACK_CONFIG, LiveConfig, LiveError, LiveSession
+    from earlyturn.live import LiveConfig, LiveError, LiveSession
 
     console = Console(stderr=True)
     try:
@@ -66,7 +66,7 @@ def live_cmd(
         if suffix:
             cfg = cfg.with_suffix(suffix)
         session = LiveSession(models, cfg, record=record,
-                              lsl_config=lsl_config or LOOPBACK_CONFIG)
+                              lsl_config=lsl_config)
     except (LiveError, ExperimentError) as e:
         raise _fail(str(e)) from None
     stop = threading.Event()
@@ -109,20 +109,20 @@ def stream_sim_cmd(
                                "the first sample."),
     seed: int = typer.Option(0, "--seed", help="Seed of random dropout bursts."),
     lsl_config: Path = typer.Option(None, "--lsl-config", help="lsl_api.cfg to use (default: "
-                                    "the package's loopback-only file)."),
+                                    "$LSLAPICFG, else the package's loopback-only file)."),
 ) -> None:
     """Play a recording out over LSL as the three sensors would (native rates, chunks)."""
     from rich.console import Console
 
     from earlyturn.data._errors import DataError
-    from earlyturn.live import LOOPBACK_CONFIG, LiveError
+    from earlyturn.live import LiveError
     from earlyturn.live_sim import StreamSim, load_for_streaming
 
     console = Console(stderr=True)
     try:
         rec = load_for_streaming(source, subject)
         sim = StreamSim(rec, speed=speed, dropout=dropout, mode=mode, loop=loop, suffix=suffix,
-                        lead=lead, seed=seed, lsl_config=lsl_config or LOOPBACK_CONFIG)
+                        lead=lead, seed=seed, lsl_config=lsl_config)
     except (LiveError, DataError) as e:
         raise _fail(str(e)) from None
     stop = threading.Event()

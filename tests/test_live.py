@@ -1,0 +1,551 @@
+"""Live fusion: the engine without a network, then sessions on loopback LSL.
+
+LSL is confined to 127.0.0.1 by ``tests/lsl_api.cfg``, set before the first
+``import pylsl`` of the process. Every session uses its own stream-name suffix
+(uuid), so that parallel workers do not see each other's streams, and every
+loop is bounded in frames and in time.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+os.environ["LSLAPICFG"] = str(Path(__file__).with_name("lsl_api.cfg"))
+
+import threading  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from earlyturn.data.channels import STREAMS  # noqa: E402
+from earlyturn.live import (  # noqa: E402
+    LiveConfig,
+    LiveError,
+    LiveFusion,
+    LiveSession,
+    StreamSelector,
+    import_pylsl,
+    output_labels,
+    select_channels,
+    stream_labels,
+    unique_suffix,
+)
+
+CROP = 12.0  # seconds of the recording used by the sessions (240 frames)
+
+
+# ----------------------------------------------------------------------------- fixtures
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory):
+    """A small simulated dataset, fusion models fitted on it, and a 12 s recording."""
+    from earlyturn.configs import budget, get_config
+    from earlyturn.data.recordings import Events, Recording, read_recording, write_recording
+    from earlyturn.data.segment import segment_dataset
+    from earlyturn.data.simulator import simulate
+    from earlyturn.data.xdf import XDFStream
+    from earlyturn.experiments import FusionModel
+    from predictors.segments import Segments
+
+    root = tmp_path_factory.mktemp("live")
+    ds = simulate(root / "ds", subjects=2, trials=1, seed=3)
+    seg = Segments.load(segment_dataset(ds, root / "segments.npz"))
+    FusionModel(budget(get_config("fusion"), "test")).fit(seg).save(root / "models")
+    rec = read_recording(sorted((ds / "sub-01").glob("**/*.xdf"))[0])
+    streams = {}
+    for n, s in rec.streams.items():
+        k = s.timestamps < rec.start + CROP
+        streams[n] = XDFStream(s.name, s.type, s.srate, s.labels, s.timestamps[k], s.values[k],
+                               units=s.units, source_id=s.source_id)
+    ev = rec.events
+    keep = np.flatnonzero(ev.end <= CROP)
+    crop = Recording(streams, Events(ev.onset[keep], ev.duration[keep],
+                                     [ev.state[i] for i in keep],
+                                     [ev.instrument[i] for i in keep]), rec.start, CROP)
+    path = write_recording(root / "crop_recording.xdf", crop)
+    return {"models": root / "models", "recording": path, "root": root}
+
+
+@pytest.fixture(scope="module")
+def model(world):
+    from earlyturn.experiments import load_fusion_model
+
+    return load_fusion_model(world["models"])
+
+
+@pytest.fixture(scope="module")
+def recording(world):
+    from earlyturn.data.recordings import read_recording
+
+    return read_recording(world["recording"])
+
+
+@pytest.fixture(scope="module")
+def replayed(world):
+    from earlyturn.replay import replay
+
+    return replay(world["recording"], world["models"])
+
+
+def _bel(frames):
+    return np.array([f.belief["requesting"] for f in frames])
+
+
+def _feed_all(engine, rec, chunk=None, rng=None, now=None):
+    """Push a recording's streams into an engine, in chunks of random size and order."""
+    pieces = []
+    for n, s in rec.streams.items():
+        if n not in engine.streams:
+            continue
+        if chunk is None:
+            pieces.append((n, s.values, s.timestamps))
+            continue
+        i = 0
+        while i < len(s.timestamps):
+            k = int(rng.integers(1, chunk + 1))
+            pieces.append((n, s.values[i:i + k], s.timestamps[i:i + k]))
+            i += k
+    if rng is not None:
+        rng.shuffle(pieces)
+    for n, v, t in pieces:
+        engine.push(n, v, t, now=rec.start if now is None else now)
+
+
+# ----------------------------------------------------------------------------- the engine
+
+def test_engine_fed_a_whole_recording_equals_replay(model, recording, replayed):
+    eng = LiveFusion(model, start=recording.start)
+    _feed_all(eng, recording)
+    frames = eng.poll(recording.start + CROP + 1.0, limit=replayed.n_frames)
+    assert [f.index for f in frames] == list(range(replayed.n_frames))
+    np.testing.assert_allclose(_bel(frames), replayed.belief["requesting"], atol=1e-9)
+    np.testing.assert_allclose([f.plausibility["requesting"] for f in frames],
+                               replayed.plausibility["requesting"], atol=1e-9)
+    np.testing.assert_allclose([f.conflict for f in frames], replayed.conflict, atol=1e-9)
+    assert [f.decision for f in frames] == replayed.decision.tolist()
+    for s in model.sensors_:
+        assert [not f.present[s] for f in frames] == replayed.dropped[s].tolist()
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_chunks_in_any_order_before_their_frame_give_the_same_frames(model, recording,
+                                                                     replayed, seed):
+    """Samples are placed by timestamp: chunking and arrival order do not matter."""
+    eng = LiveFusion(model, start=recording.start)
+    _feed_all(eng, recording, chunk=7, rng=np.random.default_rng(seed))
+    frames = eng.poll(recording.start + CROP + 1.0, limit=replayed.n_frames)
+    np.testing.assert_allclose(_bel(frames), replayed.belief["requesting"], atol=1e-9)
+    assert sum(eng.late.values()) == 0 and sum(eng.non_monotonic.values()) > 0
+
+
+def test_frame_by_frame_streaming_equals_one_poll(model, recording, replayed):
+    """Samples pushed as time goes by, polled every 10 ms: the same frames, mostly by data."""
+    eng = LiveFusion(model, start=recording.start, grace=0.2)
+    per = {n: (s.values, s.timestamps) for n, s in recording.streams.items()}
+    out = []
+    for now in recording.start + np.arange(1, int(CROP * 100) + 1) / 100.0:
+        for n, (v, t) in per.items():
+            k = (t >= now - 0.01) & (t < now)
+            if k.any():
+                eng.push(n, v[k], t[k], now=now)
+        out += eng.poll(now)
+    assert [f.index for f in out] == list(range(len(out)))
+    assert len(out) >= replayed.n_frames - 2  # the last frames wait for data past the end
+    np.testing.assert_allclose(_bel(out), replayed.belief["requesting"][:len(out)], atol=1e-9)
+    # the recording's own gaps (BLE losses, occlusions) make a few frames wait for the grace
+    assert sum(f.by == "data" for f in out) > 0.9 * len(out)
+
+
+def test_no_frame_before_its_end_and_none_skipped_without_data(model):
+    eng = LiveFusion(model, start=100.0, timeout=0.5, grace=0.05)
+    assert eng.poll(100.049) == []
+    frames = eng.poll(100.5)  # no stream ever connected: frames go out as they end
+    assert [f.index for f in frames] == list(range(10))
+    assert all(not any(f.present.values()) and not any(f.connected.values()) for f in frames)
+    # every sensor vacuous: what is left is the context and the recursion alone
+    ctx = model.fusion(expected_length=eng.window)
+    n = len(ctx.sources)
+    trace = ctx.run({s: np.zeros((1, 10, model.sources_[s].n_features_in_))
+                     for s in model.sensors_},
+                    dropout=np.tile(np.arange(n) < 3, (1, 10, 1)), lengths=np.array([10]))
+    np.testing.assert_allclose(_bel(frames), trace.belief("requesting")[0], atol=1e-12)
+
+
+def _emg(t):
+    return np.ones((len(t), STREAMS["Myo-EMG"].channel_count)), t
+
+
+def test_a_connected_stream_holds_a_frame_until_grace_then_it_goes_by_deadline(model):
+    eng = LiveFusion(model, start=0.0, timeout=0.5, grace=0.05)
+    v, t = _emg(np.arange(0, 0.05, 0.005))        # EMG for frame 0 only
+    eng.push("Myo-EMG", v, t, now=0.05)
+    assert eng.poll(0.06) == []                   # EMG is connected, has not passed 0.05
+    eng.push("Myo-EMG", *_emg(np.array([0.051])), now=0.07)
+    (f0,) = eng.poll(0.07)                        # its data passed the frame's end
+    assert (f0.index, f0.by, f0.present["myo"], f0.present["epoc"]) == (0, "data", True, False)
+    assert eng.poll(0.099) == []
+    (f1,) = eng.poll(0.1 + 0.05)                  # frame 1 [0.05, 0.1): EMG stopped at 0.051
+    assert (f1.index, f1.by, f1.present["myo"]) == (1, "deadline", True)
+    assert f1.connected["myo"] and not f1.connected["kinect"]
+
+
+def test_a_stalled_stream_stops_holding_after_the_timeout_and_comes_back(model):
+    eng = LiveFusion(model, start=0.0, timeout=0.3, grace=0.05)
+    eng.push("Myo-EMG", *_emg(np.arange(0, 0.2, 0.005)), now=0.2)
+    out = eng.poll(0.2)
+    assert [f.index for f in out] == [0, 1, 2]    # frame 3 ends at 0.2: waits for data
+    out = eng.poll(0.45)                          # stalled: deadline for frames 3..7
+    assert [f.by for f in out] == ["deadline"] * 5 and out[-1].connected["myo"]
+    out = eng.poll(0.6)                           # > timeout since last chunk: no holding
+    assert [f.index for f in out] == [8, 9, 10, 11]
+    assert {f.by for f in out} == {"data"} and not out[-1].connected["myo"]
+    assert not any(f.present["myo"] for f in out)
+    eng.push("Myo-EMG", *_emg(np.arange(0.6, 0.708, 0.005)), now=0.7)
+    out = eng.poll(0.7)
+    assert [f.index for f in out] == [12, 13] and all(f.present["myo"] for f in out)
+    assert out[-1].connected["myo"]
+
+
+def test_late_samples_are_dropped_and_counted_and_frames_never_change(model):
+    eng = LiveFusion(model, start=0.0, timeout=1.0, grace=0.0)
+    eng.push("Myo-EMG", *_emg(np.arange(0, 0.1, 0.005)), now=0.1)
+    a = eng.poll(0.1)
+    eng.push("Myo-EMG", *_emg(np.array([0.01, 0.02, 0.12])), now=0.12)  # two late, one fine
+    b = eng.poll(0.16)
+    assert eng.late["Myo-EMG"] == 2 and eng.non_monotonic["Myo-EMG"] == 2
+    assert [f.index for f in a + b] == [0, 1, 2]
+    assert b[0].present["myo"]
+
+
+def test_non_finite_timestamps_are_dropped_and_counted_values_make_a_channel_missing(model):
+    eng = LiveFusion(model, start=0.0, grace=0.0)
+    v, t = _emg(np.array([0.01, np.nan, np.inf, 0.02, 0.06, 0.11]))
+    v[4] = np.nan                                 # the only sample of frame 1
+    eng.push("Myo-EMG", v, t, now=0.11)
+    f0, f1 = eng.poll(0.11)
+    assert eng.invalid["Myo-EMG"] == 2 and eng.received["Myo-EMG"] == 4
+    assert f0.present["myo"] and not f1.present["myo"]  # as the aligner treats recordings
+
+
+@pytest.mark.parametrize("stream, shape, message", [
+    ("Myo-Foo", (1, 8), "must be one of"),
+    ("Myo-EMG", (1, 7), r"must have shape \(1, 8\); got \(1, 7\)"),
+])
+def test_bad_pushes_are_clear_errors(model, stream, shape, message):
+    eng = LiveFusion(model, start=0.0)
+    with pytest.raises(LiveError, match=message):
+        eng.push(stream, np.zeros(shape), [0.0], now=0.0)
+
+
+def test_engine_repr_and_frame_repr_read_well(model):
+    eng = LiveFusion(model, start=0.0)
+    assert repr(eng).startswith("LiveFusion(sensors=['myo', 'epoc', 'kinect']")
+    (f,) = eng.poll(0.05)
+    assert repr(f).startswith("LiveFrame(0, t=0.00 s, bel(requesting)=")
+    assert repr(f).endswith("dropped myo+epoc+kinect)")
+
+
+# ----------------------------------------------------------------------------- selection, config
+
+def test_channels_are_picked_by_label_from_a_stream_with_extra_channels():
+    sel = StreamSelector("Epoc-EEG")
+    labels = ("COUNTER",) + tuple(reversed(STREAMS["Epoc-EEG"].labels)) + ("GYROX", "MARKER")
+    idx = select_channels(sel, labels, len(labels))
+    assert [labels[i] for i in idx] == list(STREAMS["Epoc-EEG"].labels)
+    renamed = StreamSelector("Epoc-EEG", type="EEG",
+                             labels=tuple(f"EEG.{x}" for x in STREAMS["Epoc-EEG"].labels))
+    lab2 = tuple(f"EEG.{x}" for x in STREAMS["Epoc-EEG"].labels) + ("EEG.Counter",)
+    assert select_channels(renamed, lab2, 15).tolist() == list(range(14))
+    assert renamed.predicate() == "type='EEG'"
+
+
+@pytest.mark.parametrize("labels, count, message", [
+    (("face_roll", "face_pitch"), 2, r"lacks the channel labels \['face_yaw'\]"),
+    ((), 4, "no channel labels and 4 channels; expected exactly 3"),
+    (("face_roll", "face_pitch", "face_yaw", "face_yaw"), 4, "more than once"),
+    (("face_roll", "face_pitch", "face_yaw"), 5, "declares 5 channels but labels 3"),
+])
+def test_malformed_stream_headers_are_clear_errors(labels, count, message):
+    with pytest.raises(LiveError, match=message):
+        select_channels(StreamSelector("Kinect-Face"), labels, count)
+
+
+def test_selectors_validate_and_build_predicates():
+    assert StreamSelector("Myo-EMG").predicate() == "name='Myo-EMG'"
+    assert StreamSelector("Myo-EMG", name="X", source_id="s1").predicate() == \
+        "name='X' and source_id='s1'"
+    with pytest.raises(LiveError, match="must be one of"):
+        StreamSelector("EMG")
+    with pytest.raises(LiveError, match="must name 8 channels"):
+        StreamSelector("Myo-EMG", labels=("a",))
+    with pytest.raises(LiveError, match="without quotes"):
+        StreamSelector("Myo-EMG", name="a' or name='b")
+
+
+def test_live_config_from_toml(tmp_path):
+    p = tmp_path / "live.toml"
+    p.write_text('[live]\ntimeout = 1.5\ngrace = 0.02\nwindow = 30\n'
+                 '[live.streams.Epoc-EEG]\ntype = "EEG"\nsource_id = "emotiv-1"\n')
+    cfg = LiveConfig.from_toml(p)
+    assert (cfg.timeout, cfg.grace, cfg.window) == (1.5, 0.02, 30)
+    assert cfg.selector("Epoc-EEG").predicate() == "type='EEG' and source_id='emotiv-1'"
+    assert cfg.selector("Myo-EMG").predicate() == "name='Myo-EMG'"
+    assert cfg.with_suffix("-x").selector("Myo-EMG").predicate() == "name='Myo-EMG-x'"
+
+
+@pytest.mark.parametrize("text, message", [
+    ("[live]\ntimeot = 1\n", r"unknown keys \['timeot'\]"),
+    ("[live]\ntimeout = 0\n", "timeout parameter of LiveConfig must be a positive"),
+    ("[live]\ngrace = -1\n", "grace parameter of LiveConfig must be a non-negative"),
+    ("[live]\nwindow = 0\n", "window parameter"),
+    ("[live.streams.Epoc-EEG]\nlabel = ['a']\n", r"unknown keys \['label'\]"),
+    ("[live.streams.EEG]\ntype = 'EEG'\n", "must be one of"),
+    ("[live\n", "not valid TOML"),
+])
+def test_bad_live_configs_are_refused(tmp_path, text, message):
+    p = tmp_path / "bad.toml"
+    p.write_text(text)
+    with pytest.raises(LiveError, match=message):
+        LiveConfig.from_toml(p)
+
+
+def test_pylsl_config_must_exist_and_cannot_change_after_import(tmp_path):
+    with pytest.raises(LiveError, match="existing lsl_api.cfg"):
+        import_pylsl(tmp_path / "none.cfg")
+    import_pylsl()
+    other = tmp_path / "other.cfg"
+    other.write_text("[multicast]\nResolveScope = machine\n")
+    with pytest.raises(LiveError, match="already imported"):
+        import_pylsl(other)
+
+
+def test_the_shipped_configs_keep_lsl_on_loopback():
+    import configparser
+
+    from earlyturn.live import LOOPBACK_CONFIG
+
+    for path in (Path(os.environ["LSLAPICFG"]), LOOPBACK_CONFIG):
+        c = configparser.ConfigParser()
+        c.read(path)
+        assert c["multicast"]["ResolveScope"] == "machine"
+        assert c["multicast"]["MachineAddresses"] == "{127.0.0.1}"
+        for k in ("LinkAddresses", "SiteAddresses", "OrganizationAddresses", "GlobalAddresses"):
+            assert c["multicast"][k] == "{}"
+        assert c["lab"]["KnownPeers"] == "{127.0.0.1}" and c["ports"]["IPv6"] == "disable"
+
+
+# ----------------------------------------------------------------------------- loopback sessions
+
+def _session(world, suffix, *, dropout=(), speed=4.0, grace=0.5, timeout=0.5, record=None,
+             frames=240, consumer=False):
+    """A simulated session: stream-sim in a thread, a live session here; both bounded."""
+    from earlyturn.live_sim import StreamSim, load_for_streaming
+
+    cfg = LiveConfig(timeout=timeout, grace=grace, resolve_timeout=5.0,
+                     output_name="belief" + suffix).with_suffix(suffix)
+    sess = LiveSession(world["models"], cfg, record=record)
+    cfg_out = sess.config.output_name
+    sim = StreamSim(load_for_streaming(world["recording"]), speed=speed, dropout=dropout,
+                    suffix=suffix, lead=1.0)
+    sim.open()
+    stop = threading.Event()
+    logs = {}
+
+    def play():
+        try:
+            sim.wait_for_consumers(5.0)
+            logs["sim"] = sim.play(stop=stop)
+        finally:
+            sim.close()
+
+    got = {}
+    th = threading.Thread(target=play, daemon=True)
+    with sess:
+        assert sess.connect(timeout=5.0) == []
+        sess.start()
+        if consumer:
+            pylsl = import_pylsl()
+            (info,) = pylsl.resolve_bypred(f"name='{cfg_out}'", 1, 5.0)
+            inlet = pylsl.StreamInlet(info)
+            got["labels"] = stream_labels(inlet.info(timeout=2.0))
+            inlet.open_stream(timeout=2.0)
+        th.start()
+        timer = threading.Timer(CROP / speed + 20.0, stop.set)  # a hard bound on the session
+        timer.start()
+        try:
+            summary = sess.run(max_frames=frames, stop=stop)
+        finally:
+            timer.cancel()
+            stop.set()
+            th.join(10.0)
+        if consumer:
+            rows, ts = [], []
+            end = time.monotonic() + 2.0
+            while len(rows) < frames and time.monotonic() < end:
+                d, t = inlet.pull_chunk(timeout=0.1)
+                rows += d
+                ts += t
+            got["rows"], got["ts"] = np.asarray(rows), np.asarray(ts)
+            inlet.close_stream()
+    return summary, logs.get("sim"), got
+
+
+def test_live_over_loopback_equals_replay_and_its_record_replays_the_same(world, replayed,
+                                                                          tmp_path):
+    from earlyturn.replay import replay
+
+    sfx = unique_suffix()
+    summary, log, got = _session(world, sfx, record=tmp_path / "live_recording.xdf",
+                                 consumer=True)
+    assert summary.n_frames == 240 and [f.index for f in summary.frames] == list(range(240))
+    assert sum(summary.late.values()) == 0, summary.late
+    np.testing.assert_allclose(_bel(summary.frames), replayed.belief["requesting"], atol=1e-9)
+    np.testing.assert_allclose([f.conflict for f in summary.frames], replayed.conflict,
+                               atol=1e-9)
+    # the robot's side: the outlet's header and rows
+    sensors = ["myo", "epoc", "kinect"]
+    assert got["labels"] == output_labels(sensors)
+    rows = got["rows"]
+    assert len(rows) == 240 and rows[:, 0].tolist() == list(range(240))
+    np.testing.assert_allclose(rows[:, 1], replayed.belief["requesting"], atol=1e-9)
+    np.testing.assert_allclose(rows[:, 3], replayed.conflict, atol=1e-9)
+    np.testing.assert_array_equal(rows[:, 5:8] == 0,
+                                  np.stack([replayed.dropped[s] for s in sensors], 1))
+    # what it received replays to what it decided
+    back = replay(summary.recording, world["models"])
+    np.testing.assert_allclose(back.belief["requesting"], _bel(summary.frames), atol=1e-9)
+    assert log.dropped == 0 and len(log.pushed) > 5000
+
+
+def test_a_sensor_killed_and_restarted_shows_the_dropout_and_recovers(world):
+    sfx = unique_suffix()
+    summary, log, _ = _session(world, sfx, dropout="kinect:intervals=2-4", speed=3.0,
+                               grace=0.3, timeout=0.4)
+    assert [e[2] for e in log.events] == ["closed"] * 3 + ["opened"] * 3
+    frames = summary.frames
+    assert [f.index for f in frames] == list(range(240))  # no frame skipped
+    present = np.array([f.present["kinect"] for f in frames])
+    connected = np.array([f.connected["kinect"] for f in frames])
+    assert not present[40:80].any()                    # the dropout is in the output
+    assert not connected[50:80].any()                  # and declared after the timeout
+    assert present[:40].mean() > 0.8 and present[-30:].mean() > 0.8  # used before and after
+    assert connected[-30:].mean() > 0.8
+    assert all(np.isfinite(f.belief["requesting"]) for f in frames)
+    myo = np.array([f.present["myo"] for f in frames])
+    assert myo[40:80].mean() > 0.8                    # the others go on
+    kinds = [(s, k) for _, s, k in summary.connections if s.startswith("Kinect")]
+    gone = kinds.index(("Kinect-Body", "disconnected"))
+    assert ("Kinect-Body", "connected") in kinds[gone:]
+
+
+def test_a_stream_with_extra_channels_is_read_by_label_and_a_bad_one_is_refused(world):
+    """Over LSL: an EEG stream with extra, shuffled channels; one without the labels."""
+    pylsl = import_pylsl()
+    sfx = unique_suffix()
+    spec = STREAMS["Epoc-EEG"]
+    labels = ("COUNTER",) + tuple(reversed(spec.labels)) + ("MARKER",)
+    info = pylsl.StreamInfo("EmotivPRO" + sfx, "EEG", len(labels), 128.0, pylsl.cf_float32,
+                            "emotiv" + sfx)
+    chans = info.desc().append_child("channels")
+    for lab in labels:
+        chans.append_child("channel").append_child_value("label", lab)
+    outlet = pylsl.StreamOutlet(info)
+    bad = pylsl.StreamInfo("Bad" + sfx, "Gyro", 5, 128.0, pylsl.cf_float32, "bad" + sfx)
+    bad_outlet = pylsl.StreamOutlet(bad)
+    cfg = LiveConfig(resolve_timeout=3.0, streams={
+        "Epoc-EEG": StreamSelector("Epoc-EEG", name="EmotivPRO" + sfx)})
+    with LiveSession(world["models"], cfg) as sess:
+        missing = sess.connect(timeout=3.0)
+        assert "Epoc-EEG" not in missing and "Myo-EMG" in missing
+        eng = sess.start()
+        row = np.arange(len(labels), dtype=np.float32)
+        t0 = eng.start
+        # bounded: at most 200 polls of 10 ms for one sample to come through
+        for _ in range(200):
+            outlet.push_sample(row, t0 + 0.01)
+            data, ts = sess._pull(sess._inlets["Epoc-EEG"])
+            if ts is not None:
+                break
+            time.sleep(0.01)
+        assert ts is not None
+        picked = data[:, sess._inlets["Epoc-EEG"].cols][0]
+        assert picked.tolist() == [float(labels.index(x)) for x in spec.labels]
+    cfg = LiveConfig(resolve_timeout=3.0, streams={
+        "Epoc-Gyro": StreamSelector("Epoc-Gyro", name="Bad" + sfx)})
+    with LiveSession(world["models"], cfg) as sess:
+        with pytest.raises(LiveError, match="no channel labels and 5 channels; expected "
+                                            "exactly 2"):
+            sess.connect(timeout=3.0)
+    del outlet, bad_outlet
+
+
+# ----------------------------------------------------------------------------- the CLI
+
+def test_cli_verbs_are_registered_and_fail_clearly(world, tmp_path):
+    from typer.testing import CliRunner
+
+    from earlyturn.cli import app
+
+    runner = CliRunner()
+    res = runner.invoke(app, ["stream-sim", str(tmp_path / "nothing")])
+    assert res.exit_code == 2 and "does not exist" in res.output
+    res = runner.invoke(app, ["stream-sim", str(world["recording"]), "--speed", "0"])
+    assert res.exit_code == 2 and "speed parameter" in res.output
+    res = runner.invoke(app, ["stream-sim", str(world["recording"]), "--dropout", "myo:gone"])
+    assert res.exit_code == 2 and "SENSOR:permanent@T" in res.output
+    res = runner.invoke(app, ["live", "--models", str(tmp_path)])
+    assert res.exit_code == 2 and "no manifest.json" in res.output
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[live]\ngrace = 'x'\n")
+    res = runner.invoke(app, ["live", "--models", str(world["models"]), "--config", str(bad)])
+    assert res.exit_code == 2 and "grace parameter" in res.output
+
+
+def test_cli_stream_sim_plays_a_recording_fast_without_consumers(world):
+    from typer.testing import CliRunner
+
+    from earlyturn.cli import app
+
+    res = CliRunner().invoke(app, ["stream-sim", str(world["recording"]), "--speed", "60",
+                                   "--wait", "0", "--lead", "0", "--suffix", unique_suffix(),
+                                   "--dropout", "epoc:intervals=0-12"])
+    assert res.exit_code == 0, res.output
+    pushed = int(res.output.split("pushed ")[1].split()[0])
+    assert 2000 < pushed < 6000 and "withheld by dropout" in res.output
+
+
+def test_cli_live_runs_a_bounded_session_against_stream_sim(world, tmp_path):
+    from typer.testing import CliRunner
+
+    from earlyturn.cli import app
+    from earlyturn.data.xdf import read_xdf
+    from earlyturn.live_sim import StreamSim, load_for_streaming
+
+    sfx = unique_suffix()
+    out = tmp_path / "cli_recording.xdf"
+    sim = StreamSim(load_for_streaming(world["recording"]), speed=4.0, suffix=sfx, lead=2.0)
+    sim.open()
+    stop = threading.Event()
+
+    def play():
+        try:
+            sim.wait_for_consumers(10.0)
+            sim.play(stop=stop)
+        finally:
+            sim.close()
+
+    th = threading.Thread(target=play, daemon=True)
+    th.start()
+    try:
+        res = CliRunner().invoke(app, ["live", "--models", str(world["models"]), "--suffix",
+                                       sfx, "--duration", "3", "--record", str(out), "-q",
+                                       "--output-name", "belief" + sfx])
+    finally:
+        stop.set()
+        th.join(15.0)
+    assert res.exit_code == 0, res.output
+    assert "60 frames" in res.output
+    names = [s.name for s in read_xdf(out).streams]
+    assert "belief" + sfx in names and "Myo-EMG" in names
