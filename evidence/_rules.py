@@ -37,7 +37,6 @@ References
 
 from __future__ import annotations
 
-import itertools
 import math
 from collections.abc import Callable, Mapping, Sequence
 from types import MappingProxyType
@@ -280,6 +279,32 @@ def _tuple_count(lists: Sequence[tuple[np.ndarray, np.ndarray]], rule: str) -> i
     return count
 
 
+#: Largest number of per-row intermediate values (rows x tuples) the
+#: enumerating rules hold at once; bigger batches are processed in row chunks.
+CHUNK_VALUES = 2**21
+
+
+def _in_row_chunks(fn: Callable[[list[np.ndarray]], np.ndarray], arrays: Sequence[np.ndarray],
+                   per_row: int) -> np.ndarray:
+    """``fn`` over row chunks of the broadcast batch, so that memory stays bounded.
+
+    ``per_row`` is the number of intermediate values ``fn`` needs per batch
+    position; chunks hold at most :data:`CHUNK_VALUES` of them.
+    """
+    size = arrays[0].shape[-1]
+    shape = np.broadcast_shapes(*(a.shape[:-1] for a in arrays))
+    rows = math.prod(shape)
+    chunk = max(1, CHUNK_VALUES // max(per_row, 1))
+    if rows <= chunk:
+        return fn(list(arrays))
+    flat = [np.broadcast_to(a, shape + (size,)).reshape(rows, size) for a in arrays]
+    out = np.empty((rows, size))
+    for start in range(0, rows, chunk):
+        stop = min(start + chunk, rows)
+        out[start:stop] = fn([f[start:stop] for f in flat])
+    return out.reshape(shape + (size,))
+
+
 def dubois_prade_values(arrays: Sequence[np.ndarray]) -> np.ndarray:
     """Dubois–Prade rule: each tuple of focal sets gives its product to their
     intersection if it is non-empty, else to their union.
@@ -290,6 +315,12 @@ def dubois_prade_values(arrays: Sequence[np.ndarray]) -> np.ndarray:
     ``3**n · F`` per source rather than by the number of tuples.
     """
     n = _n_of(arrays)
+    focal = max(_fmt.focal_columns(a).size for a in arrays)
+    per_row = 3**n * focal             # (intersection, union) states x focal sets
+    return _in_row_chunks(lambda chunk: _dubois_prade(chunk, n), arrays, per_row)
+
+
+def _dubois_prade(arrays: Sequence[np.ndarray], n: int) -> np.ndarray:
     size = 1 << n
     full = size - 1
     inter = np.array([full], dtype=np.int64)
@@ -323,9 +354,14 @@ def pcr6_values(arrays: Sequence[np.ndarray]) -> np.ndarray:
             raise InvalidMassError(
                 f"combine(rule='pcr6') needs normalised masses (m(∅) = 0); mass {j} has "
                 f"m(∅) = {float(np.max(v[..., 0]))!r}. Normalise it first (Mass.normalize()).")
+    count = _tuple_count(_focal_lists(arrays), "pcr6")
+    return _in_row_chunks(lambda chunk: _pcr6(chunk, size), arrays, count * (len(arrays) + 3))
+
+
+def _pcr6(arrays: Sequence[np.ndarray], size: int) -> np.ndarray:
     lists = _focal_lists(arrays)
-    _tuple_count(lists, "pcr6")
-    idx = np.array(list(itertools.product(*(range(len(m)) for m, _ in lists))), dtype=np.int64)
+    grids = np.meshgrid(*(np.arange(len(m)) for m, _ in lists), indexing="ij")
+    idx = np.stack([g.ravel() for g in grids], axis=1)                        # (T, k)
     k = len(lists)
     masks = np.stack([lists[j][0][idx[:, j]] for j in range(k)], axis=1)     # (T, k)
     vals = [lists[j][1][..., idx[:, j]] for j in range(k)]                  # each (..., T)

@@ -473,3 +473,26 @@ def test_blockwise_total_conflict_reports_global_positions(monkeypatch):
     assert info.value.positions == ((1,), (6,))
     out = ev.combine(ev.Mass(f, a), ev.Mass.categorical(f, "b", (9,)), on_total_conflict="nan")
     assert np.isnan(out.values[[1, 6]]).all() and not np.isnan(out.values[[0, 2, 3, 4, 5, 7, 8]]).any()
+
+
+@pytest.mark.parametrize("rule", ["pcr6", "dubois_prade"])
+def test_enumerating_rules_in_row_chunks_equal_whole_batch(monkeypatch, rule):
+    rng = np.random.default_rng(8)
+    f = ev.Frame(["a", "b", "c"])
+    ms = [ev.Mass(f, _dirichlet(rng, (5, 3), 8)) for _ in range(2)] + [ev.Mass(f, _dirichlet(rng, (3,), 8))]
+    whole = ev.combine(ms, rule=rule).values
+    monkeypatch.setattr(_rules, "CHUNK_VALUES", 1)        # one batch row per chunk
+    np.testing.assert_allclose(ev.combine(ms, rule=rule).values, whole, atol=1e-15)
+
+
+def test_dense_twenty_hypotheses():
+    # a dense mass on 20 hypotheses (2**20 focal sets) with a simple support:
+    # the conjunctive combination multiplies commonalities subset by subset
+    rng = np.random.default_rng(9)
+    f = ev.Frame([f"h{i}" for i in range(20)])
+    a = ev.Mass(f, _dirichlet(rng, (), f.size))
+    b = ev.Mass.simple(f, ("h0", "h1", "h2"), 0.4)
+    out = ev.combine(a, b, rule="conjunctive")
+    for s in [("h0",), ("h0", "h1"), ("h3",), ("h5", "h7"), ()]:
+        assert float(out.q(s)) == pytest.approx(float(a.q(s)) * float(b.q(s)), rel=1e-9, abs=1e-15)
+    assert float(out.values.sum()) == pytest.approx(1.0, abs=1e-9)
