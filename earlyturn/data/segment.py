@@ -170,14 +170,15 @@ def segment_arrays(items: Sequence[tuple[str, int, Aligned]], *,
     }
 
 
-def _align_one(path: Path, rate: float) -> Aligned:
-    return align(read_recording(path), rate=rate)
+def _align_one(path: Path, rate: float, allow_missing: bool = False) -> Aligned:
+    return align(read_recording(path, allow_missing=allow_missing), rate=rate)
 
 
 def segment_dataset(dataset: str | os.PathLike | Dataset, out: str | os.PathLike, *,
                     operating_ratio: float | None = PAPER_OPERATING_RATIO,
                     operating_per_period: int | None = None, operating_length: int | None = None,
-                    rate: float = FRAME_RATE, progress: bool = False, n_jobs: int = 1) -> Path:
+                    rate: float = FRAME_RATE, progress: bool = False, n_jobs: int = 1,
+                    allow_missing: bool = False) -> Path:
     """Align every recording of a dataset, cut segments, write one segments ``.npz``.
 
     Parameters
@@ -193,6 +194,9 @@ def segment_dataset(dataset: str | os.PathLike | Dataset, out: str | os.PathLike
         A rich progress bar over recordings.
     n_jobs : int
         joblib processes for reading and aligning (-1: all cores).
+    allow_missing : bool
+        Accept recordings that lack a stream (its channels are a dropout for the
+        whole recording, bridged like any other; see ``read_recording``).
 
     Returns
     -------
@@ -215,12 +219,12 @@ def segment_dataset(dataset: str | os.PathLike | Dataset, out: str | os.PathLike
         task = bar.add_task("aligning recordings", total=len(entries))
     try:
         if n_jobs == 1:
-            it = (_align_one(e.path, rate) for e in entries)
+            it = (_align_one(e.path, rate, allow_missing) for e in entries)
         else:
             from joblib import Parallel, delayed
 
             it = Parallel(n_jobs=n_jobs, return_as="generator")(
-                delayed(_align_one)(e.path, rate) for e in entries)
+                delayed(_align_one)(e.path, rate, allow_missing) for e in entries)
         for a in it:
             aligned.append(a)
             if bar is not None:
