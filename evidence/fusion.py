@@ -210,17 +210,24 @@ class FrameResult:
     high_conflict : ndarray of bool, ``lead``
     """
 
-    __slots__ = ("t", "fused", "conflict", "sources", "present", "decision", "high_conflict")
+    __slots__ = ("t", "fused", "conflict", "_own", "_frame", "present", "decision", "high_conflict")
 
-    def __init__(self, t: int, fused: Mass, conflict: np.ndarray, sources: dict[str, Mass],
+    def __init__(self, t: int, fused: Mass, conflict: np.ndarray, sources: Mapping[str, Any],
                  present: np.ndarray, decision: np.ndarray, high_conflict: np.ndarray) -> None:
         self.t = t
         self.fused = fused
         self.conflict = conflict
-        self.sources = sources
+        # the sources' masses are kept as arrays and wrapped on access: a stream rarely reads them all
+        self._own = {k: (v.values if isinstance(v, Mass) else v) for k, v in sources.items()}
+        self._frame = fused.frame
         self.present = present
         self.decision = decision
         self.high_conflict = high_conflict
+
+    @property
+    def sources(self) -> dict[str, Mass]:
+        """Each source's own mass at this frame (vacuous when dropped), batch ``lead``."""
+        return {k: _wrap(self._frame, v) for k, v in self._own.items()}
 
     def __repr__(self) -> str:
         return (f"FrameResult(t={self.t}, fused={self.fused!r}, conflict={np.round(self.conflict, 4)!r}, "
@@ -473,7 +480,7 @@ class Trace:
             raise ValueError("Trace.from_frames needs at least one FrameResult. Got none.")
         ax = results[0].fused.ndim  # the new time axis goes after the lead axes
         fused = Mass.stack([r.fused for r in results], axis=ax)
-        sources = {s: Mass.stack([r.sources[s] for r in results], axis=ax) for s in source_names}
+        sources = {s: _wrap(frame, np.stack([r._own[s] for r in results], axis=ax)) for s in source_names}
         return cls(frame, source_names, fused, np.stack([r.conflict for r in results], axis=ax), sources,
                    np.stack([r.present for r in results], axis=ax),
                    np.stack([r.decision for r in results], axis=ax), conflict_threshold,
@@ -602,6 +609,8 @@ class Fusion:
         self._recursive = [s.name for s in srcs if getattr(s, "recursive", False)]
         self._stream: dict[str, Any] | None = None
         self._keys = {n: _ordered_preds(self._graph, n) for n in self._order}
+        self._rules = {n: self._graph.nodes[n]["rule"] for n in self._order}
+        self._plan = [(s, s.name, f"discount:{s.name}", bool(getattr(s, "needs_input", True))) for s in srcs]
         self._labels = {n: self._inputs(n) for n in self._order}
 
     # -- topology ----------------------------------------------------------------
@@ -802,7 +811,7 @@ class Fusion:
         """One combination node: (values, K of its conjunctive combination or None)."""
         from evidence._rules import combine
         keys = self._keys[node]
-        rule = self._graph.nodes[node]["rule"]
+        rule = self._rules[node]
         if rule in ("dempster", "conjunctive"):
             # the conjunctive rules are products of commonalities: one pass, K comes with it
             first = masses[keys[0]]
@@ -1141,25 +1150,27 @@ class Fusion:
         state = FusionState(t=t, lengths=L, previous=st["previous"], offset=0, batch_shape=lead)
         own: dict[str, np.ndarray] = {}
         vals: dict[str, np.ndarray] = {}
-        for j, s in enumerate(self.sources):
+        for j, (s, name, key, takes_input) in enumerate(self._plan):
             x = None
-            if getattr(s, "needs_input", True):
-                if s.name not in inputs:
-                    raise ValueError(f"Fusion.step: the source {s.name!r} needs an input x_t of shape (*lead, C).")
-                x = np.asarray(inputs[s.name])
-            m = s.step(x, dropped=d[..., j], state=state)
-            v = mask_values(self._check_mass(s, m, lead, "step()"), d[..., j])
-            own[s.name] = v
-            vals[f"discount:{s.name}"] = self._discounted(s.name, v)
+            if takes_input:
+                if name not in inputs:
+                    raise ValueError(f"Fusion.step: the source {name!r} needs an input x_t of shape (*lead, C).")
+                x = np.asarray(inputs[name])
+            dj = d[..., j]
+            v = self._check_mass(s, s.step(x, dropped=dj, state=state), lead, "step()")
+            if dj.any():
+                v = mask_values(v, dj)
+            own[name] = v
+            vals[key] = self._discounted(name, v)
         Ks: dict[str, Any] = {}
         for n in self._order:
             vals[n], Ks[n] = self._combine(n, vals, f"Fusion.step, frame {t}", None)
         fused = _wrap(self.frame, vals[self._output])
-        conflict = self._conflict([vals[f"discount:{s}"] for s in self._names], Ks)
+        conflict = self._conflict([vals[k] for _, _, k, _ in self._plan], Ks)
         st["previous"] = fused
         st["t"] = t + 1
-        return FrameResult(t, fused, conflict, {s: _wrap(self.frame, own[s]) for s in self._names}, ~d,
-                           _decide(self.frame, fused.values, self.decision), conflict > self.conflict_threshold)
+        return FrameResult(t, fused, conflict, own, ~d, _decide(self.frame, fused.values, self.decision),
+                           conflict > self.conflict_threshold)
 
     def run_streaming(self, inputs: Mapping[str, Any], dropout: Any = None, lengths: Any = None, *,
                       n_frames: int | None = None, offset: int = 0, initial: Mass | None = None,
