@@ -181,7 +181,16 @@ def main(argv: list[str] | None = None) -> int:
             for m in ms[1:]:
                 acc = acc.combine_dempster(m)
 
-    # all six in one interleaved race, so that every ratio sees the same load
+    def pybelief_loop_from_arrays() -> None:
+        # what a per-frame user pays: build the masses from the arrays, then combine
+        for t in range(loop_frames):
+            acc = None
+            for a in sub:
+                m = pybelief.MassFunction(["operating", "requesting"],
+                                          {j: float(a[t, j]) for j in (1, 2, 3) if a[t, j] > 0})
+                acc = m if acc is None else acc.combine_dempster(m)
+
+    # all in one interleaved race, so that every ratio sees the same load
     t = race({
         "ours": lambda: ev.combine(masses),
         "numpy": lambda: numpy_binary_dempster(arrays),
@@ -189,6 +198,7 @@ def main(argv: list[str] | None = None) -> int:
         "torch": lambda: tb.combine(tens, tframe, rule="dempster"),
         "pyds": pyds_loop,
         "pybelief": pybelief_loop,
+        "pybelief+build": pybelief_loop_from_arrays,
     }, repeat * 2)
     scale = frames / loop_frames
     t_ours, t_np, t_tb = t["ours"], t["numpy"], t["torch"]
@@ -199,6 +209,9 @@ def main(argv: list[str] | None = None) -> int:
     row(w1, "torchbelief combine (batched)", t_tb)
     row(w1, "pyds per-frame loop", t_pyds, f"timed on {loop_frames} frames, scaled")
     row(w1, "pybelief per-frame loop", t_pb, f"timed on {loop_frames} frames, scaled")
+    t_pbb = t["pybelief+build"] * scale
+    row(w1, "pybelief per-frame loop, building masses from arrays", t_pbb,
+        f"timed on {loop_frames} frames, scaled")
     # agreement (not timed)
     ours = ev.combine(masses).values
     np.testing.assert_allclose(ours, numpy_binary_dempster(arrays), atol=1e-12)
@@ -207,6 +220,8 @@ def main(argv: list[str] | None = None) -> int:
         (w1, "earlyturn / numpy closed form", t_ours / t_np, "<= 2"),
         (w1, "torchbelief / earlyturn", t_tb / t_ours, ">= 25"),
         (w1, "fastest per-frame loop / earlyturn", min(t_pyds, t_pb) / t_ours, ">= 500"),
+        (w1, "same, loop building its masses / earlyturn", t_pbb / t_ours, "(info)"),
+        (w1, "fastest per-frame loop / numpy closed form", min(t_pyds, t_pb) / t_np, "(info)"),
     ]
 
     # -- 2. two dense masses, n = 12 and n = 20 -----------------------------------------
@@ -215,7 +230,8 @@ def main(argv: list[str] | None = None) -> int:
         frame = ev.Frame([f"h{i}" for i in range(n)])
         a, b = random_masses(rng, (), 1 << n), random_masses(rng, (), 1 << n)
         ma, mb = ev.Mass(frame, a), ev.Mass(frame, b)
-        reps, number = (repeat * 2, 20) if n == 12 else (max(3, repeat), 1)
+        # short calls: many interleaved rounds, so that each contender meets a quiet moment
+        reps, number = (repeat * 6, 20) if n == 12 else (max(3, repeat), 1)
         fns = {"ours": lambda: ev.combine(ma, mb), "numpy": lambda: numpy_fmt_dempster(a, b)}
         if n <= 16:
             fr = tb.Frame(n)
@@ -247,7 +263,7 @@ def main(argv: list[str] | None = None) -> int:
             "ours": lambda: (m.bel(), m.pl()),
             "torch": lambda: (tb.belief(tx, fr), tb.plausibility(tx, fr)),
             "numpy": lambda: numpy_bel_pl(x),
-        }, repeat * 2, number)
+        }, repeat * (6 if not batch else 2), number)
         t_o, t_t, t_n = t["ours"], t["torch"], t["numpy"]
         row(w3, "earlyturn m.bel(), m.pl()", t_o)
         row(w3, "torchbelief belief, plausibility", t_t)

@@ -807,9 +807,9 @@ def _common_frame(masses: Sequence[Any], owner: str) -> Frame:
     for i, m in enumerate(masses):
         if not isinstance(m, Mass):
             raise TypeError(f"{owner}: item {i} must be an evidence.Mass. Got {type(m).__name__}.")
-    frame = masses[0].frame
+    frame = masses[0]._frame
     for i, m in enumerate(masses[1:], start=1):
-        if m.frame != frame:
+        if m._frame is not frame and m._frame != frame:
             hint = (" (same hypotheses in another order: the bit order differs)"
                     if set(m.frame) == set(frame) else "")
             raise FrameMismatchError(

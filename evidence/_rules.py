@@ -116,7 +116,7 @@ def _dense_from_focal(masks: np.ndarray, vals: np.ndarray, size: int) -> np.ndar
 #: ``BINARY_BLOCK x 4`` arrays, allocated once) stay in cache and below the
 #: allocator's mmap threshold, which on a busy machine is worth far more than
 #: the few numpy calls per block.
-BINARY_BLOCK = 8192
+BINARY_BLOCK = 16384
 
 
 def _binary_blocked(arrays: Sequence[np.ndarray], normalized: bool) -> np.ndarray | None:
@@ -207,7 +207,8 @@ def dempster_values(arrays: Sequence[np.ndarray], *, on_total_conflict: str = "r
                     sources: Sequence[str] = ()) -> np.ndarray:
     """Dempster's rule: the conjunctive combination normalised by its non-empty mass."""
     what = "combine(rule='dempster')"
-    _check_total(np.ones(()), on_total_conflict, what)          # validates the option
+    if on_total_conflict not in ("raise", "nan"):
+        _check_total(np.ones(()), on_total_conflict, what)      # raises, naming the option
     blocked = len(arrays) > 1 and _n_of(arrays) == 2
     out = _binary_blocked(arrays, normalized=True) if blocked else None
     if out is None:
@@ -472,8 +473,10 @@ def _collect(masses: Any, more: tuple[Any, ...], owner: str) -> list[Mass]:
 
 
 def _broadcast_batch(items: Sequence[Mass], owner: str) -> tuple[int, ...]:
+    shapes = [m._values.shape[:-1] for m in items]
+    first = shapes[0]
     try:
-        shape = np.broadcast_shapes(*(m.batch_shape for m in items))
+        shape = first if all(sh == first for sh in shapes) else np.broadcast_shapes(*shapes)
     except ValueError:
         raise ValueError(
             f"{owner}: the batch shapes must broadcast. Got "
@@ -589,9 +592,26 @@ def combine(masses: Mass | Sequence[Mass], *more: Mass, rule: str = "dempster",
     return Mass._wrap(items[0].frame, out)
 
 
-def _names(items: Sequence[Mass], names: Sequence[str] | None, owner: str) -> tuple[str, ...]:
+class _DefaultNames(Sequence[str]):
+    """``("masses[0]", "masses[1]", ...)``, built only when an error message needs it."""
+
+    def __init__(self, count: int) -> None:
+        self._count = count
+
+    def __len__(self) -> int:
+        return self._count
+
+    def __getitem__(self, i):  # type: ignore[override]
+        if isinstance(i, slice):
+            return [self[j] for j in range(*i.indices(self._count))]
+        if not -self._count <= i < self._count:
+            raise IndexError(i)
+        return f"masses[{i % self._count}]"
+
+
+def _names(items: Sequence[Mass], names: Sequence[str] | None, owner: str) -> Sequence[str]:
     if names is None:
-        return tuple(f"masses[{i}]" for i in range(len(items)))
+        return _DefaultNames(len(items))
     names = tuple(str(x) for x in names)
     if len(names) != len(items):
         raise ValueError(

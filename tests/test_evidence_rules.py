@@ -318,9 +318,9 @@ def test_total_conflict_raises_with_positions_and_names():
 @pytest.mark.parametrize("n", [2, 3])
 def test_total_conflict_unbatched(n):
     f = ev.Frame([f"h{i}" for i in range(n)])
-    with pytest.raises(TotalConflictError, match=r"position\(s\) \(\)") as info:
+    with pytest.raises(TotalConflictError, match=r"between masses\[0\], masses\[1\] at batch position\(s\) \(\)") as info:
         ev.combine(ev.Mass.categorical(f, "h0"), ev.Mass.categorical(f, "h1"))
-    assert info.value.positions == ((),)
+    assert info.value.positions == ((),) and info.value.sources == ("masses[0]", "masses[1]")
     assert float(ev.conflict(ev.Mass.categorical(f, "h0"), ev.Mass.categorical(f, "h1"))) == 1.0
     assert math.isinf(float(ev.weight_of_conflict(ev.Mass.categorical(f, "h0"),
                                                    ev.Mass.categorical(f, "h1"))))
