@@ -457,7 +457,7 @@ def test_a_stream_with_extra_channels_is_read_by_label_and_a_bad_one_is_refused(
     cfg = LiveConfig(resolve_timeout=3.0, streams={
         "Epoc-EEG": StreamSelector("Epoc-EEG", name="EmotivPRO" + sfx)})
     with LiveSession(world["models"], cfg) as sess:
-        missing = sess.connect(timeout=3.0)
+        missing = sess.connect(timeout=1.0)
         assert "Epoc-EEG" not in missing and "Myo-EMG" in missing
         eng = sess.start()
         row = np.arange(len(labels), dtype=np.float32)
@@ -477,7 +477,7 @@ def test_a_stream_with_extra_channels_is_read_by_label_and_a_bad_one_is_refused(
     with LiveSession(world["models"], cfg) as sess:
         with pytest.raises(LiveError, match="no channel labels and 5 channels; expected "
                                             "exactly 2"):
-            sess.connect(timeout=3.0)
+            sess.connect(timeout=1.0)
     del outlet, bad_outlet
 
 

@@ -1,0 +1,189 @@
+"""End-to-end latency of live fusion over loopback LSL (issue 7).
+
+A simulated session: ``earlyturn.live_sim`` plays a simulated recording out in
+real time in a *separate process* (the three sensors at their native rates,
+the Myo's EMG two samples per push), and a :class:`earlyturn.live.LiveSession`
+in this process resolves the eight streams, frames them at 20 Hz, runs the
+pipelines, the per-sensor LSTMs and the fusion, and publishes every frame on
+its outlet. Both sides stamp with ``pylsl.local_clock()`` (one monotonic clock
+for every process on the machine), so times can be compared directly.
+
+Per frame ``k`` (end ``e_k``) three latencies, in milliseconds:
+
+``ready -> published``
+    From the moment the frame could go out under the emission policy (the push
+    of the sample that completed it: the first sample stamped at or after
+    ``e_k`` of the last holding stream; or ``e_k + grace`` if that came later)
+    to its publication. What this system adds: transport of that sample,
+    polling, framing, features, LSTMs, fusion, outlet. Target p99 < 10 ms.
+``last sample -> published``
+    From the push of the last sample that went into the frame. This adds the
+    wait for the data to be complete: a 30 Hz Kinect stream says that frame
+    ``k`` is complete only with its next sample, up to 33 ms after ``e_k``.
+``frame end -> published``
+    The age of the belief when the robot gets it (budget: one frame, 50 ms).
+
+Dropped frames (missing indices: none by construction, counted anyway), frames
+emitted by the deadline, and late samples are reported. Run::
+
+    .venv/bin/python benchmarks/bench_live.py [--duration 300] [--models DIR --recording X.xdf]
+
+It prints a Markdown table (committed in ``benchmarks/results/live.md``).
+LSL stays on loopback (``tests/lsl_api.cfg``).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+CFG = Path(__file__).resolve().parents[1] / "tests" / "lsl_api.cfg"
+os.environ["LSLAPICFG"] = str(CFG)  # before any pylsl import, here and in the child
+
+import argparse  # noqa: E402
+import multiprocessing as mp  # noqa: E402
+import platform  # noqa: E402
+import shutil  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+
+def _prepare(work: Path, seed: int) -> tuple[Path, Path]:
+    """Simulate 2 subjects, fit the paper's fusion (test budget), return (models, recording)."""
+    from earlyturn.configs import budget, get_config
+    from earlyturn.data.segment import segment_dataset
+    from earlyturn.data.simulator import simulate
+    from earlyturn.experiments import FusionModel
+    from predictors.segments import Segments
+
+    ds = simulate(work / "ds", subjects=2, trials=1, seed=seed)
+    seg = Segments.load(segment_dataset(ds, work / "segments.npz"))
+    FusionModel(budget(get_config("fusion"), "test")).fit(seg).save(work / "models")
+    return work / "models", sorted((ds / "sub-01").glob("**/*.xdf"))[0]
+
+
+def _play(recording: str, suffix: str, duration: float, lead: float, out: str) -> None:
+    """Child process: play the recording in real time and save the push log."""
+    os.environ["LSLAPICFG"] = str(CFG)
+    from earlyturn.live_sim import StreamSim, load_for_streaming
+
+    sim = StreamSim(load_for_streaming(recording), speed=1.0, suffix=suffix, lead=lead,
+                    loop=True)
+    sim.open()
+    try:
+        sim.wait_for_consumers(lead)
+        log = sim.play(duration=duration + 1.0)
+    finally:
+        sim.close()
+    log.save(out)
+
+
+def _stats(x: np.ndarray) -> tuple[float, float, float]:
+    x = np.asarray(x) * 1e3
+    return float(np.median(x)), float(np.percentile(x, 99)), float(np.max(x))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--duration", type=float, default=300.0, help="session seconds (5 min)")
+    ap.add_argument("--models", type=Path, default=None)
+    ap.add_argument("--recording", type=Path, default=None)
+    ap.add_argument("--grace", type=float, default=0.05)
+    ap.add_argument("--timeout", type=float, default=0.5)
+    ap.add_argument("--seed", type=int, default=3)
+    args = ap.parse_args()
+
+    from earlyturn.live import LiveConfig, LiveSession, unique_suffix
+
+    work = Path(tempfile.mkdtemp(prefix="bench_live_"))
+    try:
+        if args.models is None or args.recording is None:
+            t = time.perf_counter()
+            models, recording = _prepare(work, args.seed)
+            print(f"prepared models and recording in {time.perf_counter() - t:.1f} s")
+        else:
+            models, recording = args.models, args.recording
+        suffix = unique_suffix()
+        cfg = LiveConfig(timeout=args.timeout, grace=args.grace, resolve_timeout=10.0,
+                         output_name="bench-belief" + suffix).with_suffix(suffix)
+        session = LiveSession(models, cfg, keep_frames=True)
+        log_path = work / "sim_log.npz"
+        lead = 4.0
+        child = mp.get_context("spawn").Process(
+            target=_play, args=(str(recording), suffix, args.duration, lead, str(log_path)))
+        child.start()
+        with session:
+            missing = session.connect(timeout=10.0)
+            if missing:
+                raise SystemExit(f"streams not found: {missing}")
+            eng = session.start()
+            summary = session.run(duration=args.duration)
+        child.join(args.duration + 60.0)
+        log = np.load(log_path)
+        _report(args, summary, eng, log)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+
+def _report(args: argparse.Namespace, summary, eng, log) -> None:
+    from earlyturn.data.channels import STREAMS
+
+    names = [str(n) for n in log["streams"]]
+    t0, rate = float(eng.start), float(eng.rate)
+    pub = summary.published
+    n = len(pub)
+    idx = np.array([f.index for f in summary.frames])
+    ends = t0 + (idx + 1) / rate
+    ready = np.full(n, -np.inf)
+    last_in = np.full(n, -np.inf)
+    for j, name in enumerate(names):
+        if "slow" in STREAMS[name].kinds:
+            continue
+        sel = log["stream"] == j
+        first, last, pushed = log["first"][sel], log["last"][sel], log["pushed"][sel]
+        # the push that completes frame k for this stream: first with a sample >= e_k
+        pos = np.searchsorted(last, ends, side="left")
+        ok = pos < len(last)
+        done = np.where(ok, pushed[np.minimum(pos, len(last) - 1)], np.inf)
+        ready = np.maximum(ready, done)
+        # the last push with a sample inside frame k (first stamp < e_k)
+        q = np.searchsorted(first, ends, side="left") - 1
+        has = (q >= 0) & (last[np.maximum(q, 0)] >= ends - 1 / rate)
+        last_in = np.maximum(last_in, np.where(has, pushed[np.maximum(q, 0)], -np.inf))
+    ready = np.maximum(ends, np.minimum(ready, ends + args.grace))
+    lat_ready = pub - ready
+    lat_last = pub - last_in
+    age = pub - ends
+    skip = 1 * int(rate)  # the first second: streams connecting
+    rows = [("ready -> published", lat_ready[skip:]), ("last sample -> published",
+                                                       lat_last[skip:]),
+            ("frame end -> published", age[skip:])]
+    gaps = int(np.sum(np.diff(idx) != 1)) if n > 1 else 0
+    expected = int(np.floor(args.duration * rate + 1e-9))
+    late = sum(summary.late.values())
+    push_lag = log["pushed"] - log["last"]  # speed 1: a push is due at its last stamp
+    print()
+    print(f"## Live fusion latency, loopback LSL, {args.duration:g} s session at 20 Hz "
+          f"(simulated data)")
+    print()
+    print(f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, Python "
+          f"{platform.python_version()}; sim in a separate process at native rates; grace "
+          f"{args.grace * 1e3:g} ms, timeout {args.timeout:g} s; first second left out of "
+          f"the statistics.")
+    print()
+    print("| latency | median (ms) | p99 (ms) | max (ms) |")
+    print("|---|---:|---:|---:|")
+    for label, x in rows:
+        m, p, mx = _stats(x[np.isfinite(x)])
+        print(f"| {label} | {m:.2f} | {p:.2f} | {mx:.2f} |")
+    print()
+    print(f"frames: {n} of {expected} expected, {gaps} gaps in the frame index (dropped "
+          f"frames), {summary.n_deadline} emitted by deadline, {late} late samples "
+          f"({summary.late}); sim push lag median {np.median(push_lag) * 1e3:.2f} ms, p99 "
+          f"{np.percentile(push_lag, 99) * 1e3:.2f} ms")
+
+
+if __name__ == "__main__":
+    main()
