@@ -221,7 +221,8 @@ class Mass:
     m({operating}=0.7, Ω=0.3)
     """
 
-    __slots__ = ("_frame", "_values")
+    # _cache holds transforms of the (immutable) values, computed on first use
+    __slots__ = ("_frame", "_values", "_cache")
     __array_ufunc__ = None  # keep numpy from treating a Mass as an array operand
 
     def __init__(self, frame: Frame, values: Any, *, validate: bool = True) -> None:
@@ -242,6 +243,7 @@ class Mass:
         arr.flags.writeable = False
         object.__setattr__(self, "_frame", frame)
         object.__setattr__(self, "_values", arr)
+        object.__setattr__(self, "_cache", {})
 
     @classmethod
     def _wrap(cls, frame: Frame, values: np.ndarray) -> Mass:
@@ -250,6 +252,7 @@ class Mass:
         values.flags.writeable = False
         object.__setattr__(self, "_frame", frame)
         object.__setattr__(self, "_values", values)
+        object.__setattr__(self, "_cache", {})
         return self
 
     def __setattr__(self, name: str, value: object) -> None:
@@ -558,17 +561,14 @@ class Mass:
             ``batch_shape + (2**n,)`` for all of them.
         """
         if subset is None:
-            b = _fmt.zeta_sub(self._values)
-            b -= self._values[..., :1]
-            return b
+            return self._implicability() - self._values[..., :1]
         return self._values[..., self._sel(subset, "bel")].sum(axis=-1)
 
     def pl(self, subset: SubsetLike = None) -> np.ndarray:
         """Plausibility ``pl(A) = Σ_{B ∩ A ≠ ∅} m(B)`` (shapes as :meth:`bel`)."""
         if subset is None:
-            b = _fmt.zeta_sub(self._values)
-            total = b[..., -1:]
-            return total - b[..., ::-1]
+            b = self._implicability()
+            return b[..., -1:] - b[..., ::-1]
         return self._values[..., self._sel(subset, "pl")].sum(axis=-1)
 
     def q(self, subset: SubsetLike = None) -> np.ndarray:
@@ -579,7 +579,16 @@ class Mass:
 
     def implicability(self) -> np.ndarray:
         """``b(A) = Σ_{B ⊆ A} m(B) = bel(A) + m(∅)`` of every subset, ``batch_shape + (2**n,)``."""
-        return _fmt.zeta_sub(self._values)
+        return self._implicability().copy()
+
+    def _implicability(self) -> np.ndarray:
+        """The implicability, computed once per mass (bel and pl both derive from it)."""
+        b = self._cache.get("b")
+        if b is None:
+            b = _fmt.zeta_sub(self._values)
+            b.flags.writeable = False
+            self._cache["b"] = b
+        return b
 
     # -- probability transforms ----------------------------------------------------
     def _singleton_sums(self, v: np.ndarray) -> np.ndarray:

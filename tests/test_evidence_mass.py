@@ -340,3 +340,12 @@ def test_allclose():
     assert not m.allclose(ev.Mass.categorical(F2, 'operating', (2,)).discount(np.array([0.0, 0.5])))
     with pytest.raises(TypeError):
         m.allclose(m.values)
+
+
+def test_cached_transform_cannot_be_corrupted_by_callers():
+    m = ev.Mass.from_dict(F3, {"a": 0.5, ("b", "c"): 0.3, F3: 0.2})
+    pl = m.pl().copy()
+    for out in (m.implicability(), m.bel(), m.pl()):
+        out[...] = -1.0                       # callers own what they get back
+    np.testing.assert_array_equal(m.pl(), pl)
+    np.testing.assert_allclose(m.bel()[F3.full], 1.0)
