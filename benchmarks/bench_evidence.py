@@ -260,12 +260,14 @@ def main(argv: list[str] | None = None) -> int:
         tx = torch.from_numpy(x)
         number = 50 if not batch else 1
         t = race({
-            "ours": lambda: (m.bel(), m.pl()),
+            # a fresh Mass per call: a Mass caches its implicability, which
+            # would otherwise make every call after the first free
+            "ours": lambda: (lambda mm: (mm.bel(), mm.pl()))(ev.Mass(frame, x, validate=False)),
             "torch": lambda: (tb.belief(tx, fr), tb.plausibility(tx, fr)),
             "numpy": lambda: numpy_bel_pl(x),
         }, repeat * (6 if not batch else 2), number)
         t_o, t_t, t_n = t["ours"], t["torch"], t["numpy"]
-        row(w3, "earlyturn m.bel(), m.pl()", t_o)
+        row(w3, "earlyturn m.bel(), m.pl() (fresh Mass each call)", t_o)
         row(w3, "torchbelief belief, plausibility", t_t)
         row(w3, "plain numpy FMT (one transform for both)", t_n)
         bo, po = m.bel(), m.pl()
