@@ -70,17 +70,27 @@ __all__ = [
     "TAUS",
     "ExperimentError",
     "Scenario",
-    "DROPOUT_SCENARIOS",
+    "DROPOUT_FRACTIONS",
+    "dropout_scenarios",
+    "random_dropout",
     "make_model",
     "LSTMModel",
     "DTWModel",
     "FusionModel",
+    "load_fusion_model",
+    "frame_for",
+    "prefix_positions",
+    "at_taus",
+    "decisions",
     "check_segments",
     "evaluate_configs",
     "summarize",
+    "significance",
     "EXPERIMENTS",
     "experiment_configs",
     "run_experiments",
+    "main_configs",
+    "with_seed",
 ]
 
 #: The application's frame: label 0 is operating, label 1 is requesting.
@@ -274,8 +284,6 @@ def dropout_scenarios(sensors: Sequence[str]) -> tuple[str, ...]:
             + tuple(f"only:{s}" for s in sensors))
 
 
-DROPOUT_SCENARIOS = dropout_scenarios
-"""Alias of :func:`dropout_scenarios`."""
 
 
 # ---------------------------------------------------------------------------------------
@@ -399,23 +407,11 @@ def _stratified_sample(y: np.ndarray, per_class: int | None, seed: int) -> np.nd
     return np.sort(np.concatenate(keep))
 
 
-def _epochs(source: Any) -> int | None:
-    hist = getattr(source, "history_", None)
-    if hist is None:
-        return None
-    if isinstance(hist, dict):
-        for key in ("epochs", "n_epochs", "best_epoch"):
-            if key in hist:
-                v = hist[key]
-                return int(v if np.isscalar(v) else len(v))
-        for v in hist.values():
-            if isinstance(v, list | tuple):
-                return len(v)
-        return None
-    try:
-        return len(hist)
-    except TypeError:
-        return None
+def _epochs(source: Any) -> dict[str, Any]:
+    """What early stopping did (:attr:`predictors.lstm.LSTMSource.history_`)."""
+    h = source.history_
+    return {"epochs": int(h["epochs"]), "best_epoch": int(h["best_epoch"]),
+            "stopped_early": bool(h["stopped_early"])}
 
 
 class FusionModel(_Model):
@@ -1033,26 +1029,6 @@ def significance(summary: dict[str, Any], names: Sequence[str],
     return {"anova": res.to_dict(), "tukey": tuk.to_dict(), "levels": sorted(set(treatment)),
             "blocks": blocks, "n_left_out": int((~ok).sum()),
             "p": float(res.p)}
-
-
-def _to_plain(obj: Any) -> Any:
-    if obj is None or isinstance(obj, str | int | float | bool):
-        return obj
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, dict):
-        return {str(k): _to_plain(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_to_plain(v) for v in obj]
-    if hasattr(obj, "to_dict"):
-        return _to_plain(obj.to_dict())
-    if hasattr(obj, "__dataclass_fields__"):
-        import dataclasses
-
-        return _to_plain(dataclasses.asdict(obj))
-    return str(obj)
 
 
 def run_experiments(segments: Any, names: Sequence[str] = tuple(EXPERIMENTS), *,

@@ -262,3 +262,52 @@ def test_evaluate_metrics_match_a_hand_computation(simulated_run, simulated):
         assert c["poc"]["se"] == pytest.approx(np.std(pocs, ddof=1) / np.sqrt(3))
 
 
+
+
+# --- Dask gives the joblib results; reproduce runs the experiments ------------------------
+
+def test_evaluate_on_a_local_dask_cluster_equals_joblib(app, runner, segments_file, tmp_path):
+    distributed = pytest.importorskip("distributed")
+    base = ["evaluate", "--segments", str(segments_file), "--configs", "dtw", "--preset", "test"]
+    res = runner.invoke(app, base + ["--out", str(tmp_path / "j"), "--jobs", "1"])
+    assert res.exit_code == 0, res.output
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
+                                  protocol="tcp", host="127.0.0.1",
+                                  dashboard_address=None) as cluster:
+        res = runner.invoke(app, base + ["--out", str(tmp_path / "d"), "--backend", "dask",
+                                         "--scheduler", cluster.scheduler_address])
+    assert res.exit_code == 0, res.output
+    j = json.loads((tmp_path / "j" / "results.json").read_text())
+    d = json.loads((tmp_path / "d" / "results.json").read_text())
+    assert j["configs"]["dtw"]["f1"] == d["configs"]["dtw"]["f1"]
+    assert j["configs"]["dtw"]["poc"] == d["configs"]["dtw"]["poc"]
+    pj = np.load(tmp_path / "j" / "predictions.npz")["dtw/none"]
+    pd = np.load(tmp_path / "d" / "predictions.npz")["dtw/none"]
+    assert np.array_equal(pj, pd)
+
+
+def test_reproduce_fusion_and_dropout_experiments(app, runner, segments_file, tmp_path):
+    res = runner.invoke(app, ["reproduce", "--segments", str(segments_file), "--out",
+                              str(tmp_path), "--experiment", "fusion", "--experiment", "dropout",
+                              "--preset", "test", "--jobs", "1"])
+    assert res.exit_code == 0, res.output
+    doc = json.loads((tmp_path / "results.json").read_text())
+    assert list(doc["experiments"]) == ["fusion", "dropout"]
+    assert set(doc["configs"]) == {"fusion_te_10", "fusion_te_10_context", "fusion_te_10_prev",
+                                   "fusion_te_10_prev_context"}
+    sig = doc["experiments"]["fusion"]["significance"]
+    assert sig["anova"]["treatment"] == "method" and 0 <= sig["p"] <= 1
+    drop = doc["dropout"]["fusion_te_10_prev_context"]
+    assert list(drop) == ["none", "lost:myo", "lost:kinect", "random:0.1", "random:0.3",
+                          "random:0.5", "only:myo", "only:kinect"]
+    assert drop["none"]["f1"] == doc["configs"]["fusion_te_10_prev_context"]["f1"]
+    text = (tmp_path / "report.md").read_text()
+    assert "Experiment 3: fusion configurations" in text and "Sensor dropout" in text
+    assert (tmp_path / "dropout_fusion_te_10_prev_context.png").is_file()
+    assert (tmp_path / "f1_fusion.png").is_file()
+
+
+def test_reproduce_unknown_experiment_fails(app, runner, segments_file, tmp_path):
+    res = runner.invoke(app, ["reproduce", "--segments", str(segments_file), "--out",
+                              str(tmp_path), "--experiment", "exp5"])
+    assert res.exit_code == 2 and "--experiment must be among" in res.output

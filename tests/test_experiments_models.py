@@ -119,7 +119,7 @@ def test_lstm_model_fits_and_predicts_labels(split):
     m = X.make_model(tiny("lstm")).fit(train)
     pred = m.predict(test, X.TAUS)
     assert pred.shape == (len(test.y), 10) and set(np.unique(pred)) <= {0, 1}
-    assert len(m.info_["features"]) == 2 and m.info_["epochs"] >= 1
+    assert len(m.info_["features"]) == 2 and 1 <= m.info_["epochs"]["epochs"] <= 2
 
 
 def test_fusion_variants_share_one_fit_and_equal_separate_runs():

@@ -202,7 +202,12 @@ def reproduce(out: Annotated[Path, typer.Option(help="Output directory.")] =
 
 
 def _segments_simulated(path: Path) -> bool:
-    """A segments file next to a simulated dataset (or inside its cache) counts as simulated."""
+    """A segments file inside a simulated dataset, or beside it as ``<dataset>.segments.npz``
+    (the cache's layout), counts as simulated."""
+    name = path.name
+    if name.endswith(".segments.npz") and _dataset_simulated(path.with_name(
+            name[:-len(".segments.npz")])):
+        return True
     for parent in [path.parent, *path.parents][:3]:
         if _dataset_simulated(parent):
             return True
