@@ -181,8 +181,9 @@ class Mass:
     validate : bool, default True
         Copy and check ``values``. ``validate=False`` is the documented fast
         path for producers that guarantee validity (e.g. a softmax output
-        already in float64): no copy, no check, only a read-only view. Invalid
-        values passed this way give undefined results.
+        already in float64): no copy and no value check (the shape is still
+        checked), only a read-only view. Invalid values passed this way give
+        undefined results.
 
     Raises
     ------
@@ -240,6 +241,10 @@ class Mass:
             arr = validate_values(arr, frame)
         else:
             arr = np.asarray(values, dtype=np.float64).view()
+            if arr.ndim == 0 or arr.shape[-1] != frame.size:   # O(1), so checked anyway
+                raise InvalidMassError(
+                    f"The 'values' parameter of Mass must have shape batch_shape + "
+                    f"({frame.size},) for {frame!r}. Got shape {arr.shape} instead.")
         arr.flags.writeable = False
         object.__setattr__(self, "_frame", frame)
         object.__setattr__(self, "_values", arr)

@@ -65,6 +65,8 @@ def test_validated_construction_copies_and_fast_path_does_not():
     assert not fast.values.flags.writeable and arr.flags.writeable
     arr[1] = 0.9                                   # the fast path trusts the caller
     assert checked.values[1] == 0.2
+    with pytest.raises(InvalidMassError, match=r"Got shape \(3,\)"):
+        ev.Mass(F2, np.ones(3) / 3, validate=False)   # but still checks the shape
 
 
 def test_immutable():
