@@ -282,6 +282,7 @@ def _anova_text(a: dict[str, Any]) -> str:
         return "not available"
     p = t["p"]
     ptxt = f"p = {p:.3g}" if p >= 1e-3 else "p < 0.001"
+    ptxt += f" (p = {p:.2g})" if 0 < p < 1e-3 else ""
     return f"F({t['df']}, {a.get('df_error')}) = {t['f']:.3g}, {ptxt} (n = {a.get('n')})"
 
 
@@ -296,8 +297,29 @@ def _tukey_rows(tk: Any) -> list[str]:
         lo, hi = p.get("low", p.get("ci_low", float("nan"))), p.get("high", p.get("ci_high",
                                                                                   float("nan")))
         pv = p.get("p", p.get("p_adj", p.get("pvalue", float("nan"))))
-        rows.append(f"| {a} − {b} | {diff:.3f} | [{lo:.3f}, {hi:.3f}] | {pv:.3g} |")
+        rows.append(f"| {a} − {b} | {diff:.3f} | [{lo:.3f}, {hi:.3f}] | {_p(pv)} |")
     return rows
+
+
+def _chance_lines(doc: dict[str, Any]) -> list[str]:
+    lines = ["## Chance baseline", "",
+             f"**Predictors that ignore their input{_tag(doc)}** — exact expectations per fold "
+             f"(`predictors.evaluation.chance_metrics`) from the training fold's class "
+             f"frequencies, mean ± SE over folds; the same at every τ.", "",
+             "| strategy | F1 | accuracy | PoF (%) | PoC (%) |", "|---|---:|---:|---:|---:|"]
+    for name, c in doc["chance"].items():
+        f1m, f1s = c["f1"]["mean"][0], c["f1"]["se"][0]
+        am, asd = c["accuracy"]["mean"][0], c["accuracy"]["se"][0]
+        lines.append(f"| {name} | {_pm(f1m, f1s)} | {_pm(am, asd)} | "
+                     f"{_pm(c['pof']['mean'], c['pof']['se'], True)} | "
+                     f"{_pm(c['poc']['mean'], c['poc']['se'], True)} |")
+    return lines + [""]
+
+
+def _p(p: Any) -> str:
+    if p is None:
+        return "–"
+    return "< 0.001" if p < 1e-3 else f"{p:.3g}"
 
 
 def _dropout_lines(doc: dict[str, Any]) -> list[str]:
@@ -357,8 +379,7 @@ def render_markdown(doc: dict[str, Any], figures: Sequence[str] = ()) -> str:
             lines += _sig_lines(doc["significance"])
         lines += _dropout_lines(doc)
     if doc.get("chance"):
-        lines += ["## Chance baseline", "", "```", json.dumps(doc["chance"], indent=1)[:2000],
-                  "```", ""]
+        lines += _chance_lines(doc)
     lines += ["## Human baseline", "", HUMAN_BASELINE_NOTE, ""]
     if figures:
         lines += ["## Figures" + _tag(doc), ""]

@@ -204,3 +204,12 @@ def test_lstm_against_dtw_blocks_on_the_feature_set():
     sig = X.significance(summ, names, X.EXPERIMENTS["lstm_vs_dtw"]["factor"])
     assert sig["levels"] == ["DTW", "LSTM"]
     assert sig["blocks"] == ["fold", "tau", "feature_set"]
+
+
+def test_chance_baseline_is_a_table_with_the_exact_coin_flip():
+    _, _, doc = doc_for(with_dropout=False)
+    text = R.render_markdown(doc)
+    row = next(line for line in text.splitlines() if line.startswith("| uniform |"))
+    pof = doc["chance"]["uniform"]["pof"]
+    assert f"{100 * pof['mean']:.1f} ± {100 * pof['se']:.1f}" in row
+    assert "**Predictors that ignore their input (simulated data)**" in text
