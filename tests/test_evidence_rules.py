@@ -76,10 +76,12 @@ def test_conflict_and_weight_match_reference(k, data):
     K = ref.conflict(dicts)
     assert float(ev.conflict(ms)) == pytest.approx(K, abs=1e-9)
     w = float(ev.weight_of_conflict(ms))
-    if K > 1 - 1e-12:
-        assert w > 25 or math.isinf(w)
+    # the oracle's 1 - K cancels near K = 1; its non-empty mass does not
+    s = sum(v for a, v in ref.conjunctive(dicts).items() if a)
+    if s == 0:
+        assert math.isinf(w)
     else:
-        assert w == pytest.approx(-math.log(1 - K), abs=1e-7)
+        assert w == pytest.approx(-math.log(s), rel=1e-9, abs=1e-12)
 
 
 # ---------------------------------------------------------------------------
