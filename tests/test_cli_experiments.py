@@ -311,3 +311,18 @@ def test_reproduce_unknown_experiment_fails(app, runner, segments_file, tmp_path
     res = runner.invoke(app, ["reproduce", "--segments", str(segments_file), "--out",
                               str(tmp_path), "--experiment", "exp5"])
     assert res.exit_code == 2 and "--experiment must be among" in res.output
+
+
+@pytest.mark.slow
+def test_earlyturn_run_end_to_end(app, runner, tmp_path, monkeypatch):
+    """The main job on the default dataset (minutes: simulation, 12 folds x 3 models)."""
+    monkeypatch.setenv("EARLYTURN_CACHE", str(tmp_path / "cache"))
+    res = runner.invoke(app, ["run", "--out", str(tmp_path / "run")])
+    assert res.exit_code == 0, res.output
+    assert f"Report: {tmp_path / 'run' / 'report.md'}" in res.output
+    doc = json.loads((tmp_path / "run" / "results.json").read_text())
+    assert doc["dataset"]["simulated"] is True and len(doc["folds"]) == 12
+    assert set(doc["configs"]) == {"fusion", "lstm", "dtw"}
+    for name in ("f1_tau.png", "pof_poc.png", "belief_recording.png", "report.md"):
+        assert (tmp_path / "run" / name).is_file()
+    assert (tmp_path / "run" / "models" / "fusion" / "manifest.json").is_file()
