@@ -125,8 +125,8 @@ def main() -> None:
     t_plain, t_bare4 = paired([lambda: plain.run({}, dropout=mask[:, :4], n_frames=T),
                                lambda: (ev.combine(masses[:4]), ev.conflict(masses[:4]))], args.repeat)
 
-    # a discounted recursion loops over time (not a target; reported for the record)
-    Tl = min(T, 10_000)
+    # a discounted recursion runs as a matrix prefix scan (not a target; reported for the record)
+    Tl = T
     looped = ev.Fusion(F, [Precomputed(s.name, F, s.values[:Tl]) for s in sensors]
                        + [context, TemporalRecursion(reliability=0.9)])
     t_loop = best(lambda: looped.run({}, dropout=mask[:Tl], n_frames=Tl), 1)
@@ -165,7 +165,7 @@ def main() -> None:
          f"sources' own evaluate(): {t_src * 1e3:.1f} ms", f"{(t_fusion - t_src) / t_bare:.2f}x", "<= 2x"),
         ("batch, 4 sources (no recursion)", f"{t_plain * 1e3:.1f} ms",
          f"bare combine+conflict of the 4 masses: {t_bare4 * 1e3:.1f} ms", f"{t_plain / t_bare4:.2f}x", "-"),
-        (f"batch, discounted recursion (loop over time), {Tl} frames", f"{t_loop * 1e3:.1f} ms",
+        (f"batch, discounted recursion (prefix scan), {Tl} frames", f"{t_loop * 1e3:.1f} ms",
          f"bare combine+conflict x {Tl / T:.2f}: {t_bare * Tl / T * 1e3:.1f} ms",
          f"{t_loop / (t_bare * Tl / T):.0f}x", "-"),
         ("streaming step, 5 sources", f"{t_stream * 1e6:.1f} us/frame",

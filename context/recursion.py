@@ -108,6 +108,15 @@ class TemporalRecursion(EvidenceSource):
         """
         return float(self.reliability) == 1.0
 
+    @property
+    def previous_reliability(self) -> float:
+        """The constant discount this source applies to the previous fused mass.
+
+        :class:`evidence.Fusion` reads it to run a discounted recursion as a
+        parallel matrix scan instead of a loop over time.
+        """
+        return float(self.reliability)
+
     def _transform(self, prev: Any, shape: tuple[int, ...], mask: Any, owner: str) -> Any:
         from evidence._mass import Mass
         if prev is None:

@@ -61,6 +61,8 @@ __all__ = ["Fusion", "Trace", "FrameResult"]
 _DECISIONS = ("pignistic", "belief", "plausibility")
 #: Batch runs combine in time blocks of about this many frames x lead positions.
 _BLOCK = 8192
+#: Largest frame for which a discounted recursion runs as a matrix scan (else a loop over time).
+_SCAN_MAX_N = 4
 _FORMAT = "earlyturn-trace/1"
 
 
@@ -535,8 +537,11 @@ class Fusion:
     commonalities, ``Q_t(A) ∝ Π_{s ≤ t} q_s(A)`` for ``A ≠ ∅``, and
     :meth:`run` computes it for all frames at once as a cumulative sum of
     log-commonalities, restarted where the recursion is dropped and
-    normalised per frame. Any other recursion (discounted, another rule)
-    loops over time, vectorised over the lead batch.
+    normalised per frame. A constant discount of the recursion makes it
+    linear in the commonalities up to scale, and :meth:`run` computes it as a
+    parallel prefix product of ``(2**n - 1)``-square matrices (frames of up to
+    four hypotheses). Any other recursion (another rule, a source that is not
+    a constant discount) loops over time, vectorised over the lead batch.
 
     Examples
     --------
@@ -806,6 +811,94 @@ class Fusion:
                 and self._graph.nodes[self._output]["rule"] == "dempster"
                 and next(iter(self._graph.successors(f"discount:{name}"))) == self._output)
 
+    def _scan_reliability(self) -> float | None:
+        """The recursion's total discount when it can run as a matrix scan, else None.
+
+        That is: one recursive source whose output is the previous fused mass
+        discounted by a constant (it says so by a float ``previous_reliability``),
+        feeding a Dempster output node directly, on a frame of at most
+        :data:`_SCAN_MAX_N` hypotheses (the scan holds a ``(2**n - 1)**2``
+        matrix per frame).
+        """
+        if len(self._recursive) != 1 or len(self.frame) > _SCAN_MAX_N:
+            return None
+        name = self._recursive[0]
+        own = getattr(self._graph.nodes[name]["source"], "previous_reliability", None)
+        if not isinstance(own, (int, float)) or isinstance(own, bool):
+            return None
+        if (self._graph.nodes[self._output]["rule"] != "dempster"
+                or next(iter(self._graph.successors(f"discount:{name}"))) != self._output):
+            return None
+        return float(own) * float(self.discount.get(name, 1.0))
+
+    def _run_scan(self, vals: dict[str, np.ndarray], own: dict[str, np.ndarray], mask: np.ndarray,
+                  initial: Mass | None, alpha: float) -> np.ndarray:
+        """Discounted recursion into a Dempster output, as a parallel prefix product.
+
+        With ``P`` the normalised commonalities of the non-empty subsets of
+        ``fused_{t-1}`` and ``o_t`` those of the other inputs combined, the
+        discounted previous mass has ``q = α P + (1 − α)`` and Dempster's rule
+        gives ``U_t ∝ o_t ⊙ (α P + (1 − α))``. The normaliser of ``P`` is the
+        linear form ``c(U) = s · U`` (``s(A) = (−1)^{|A|+1}``), so up to scale
+        ``U_t = A_t U_{t−1}`` with ``A_t = diag(o_t) (α_t I + (1 − α_t) 1 sᵀ)``
+        (``α_t = 0`` where the recursion is dropped): a product of matrices,
+        computed for all frames by a Hillis–Steele scan in ``log2 T`` batched
+        matrix products, each renormalised (only directions matter).
+        """
+        r = self._recursive[0]
+        j = self._names.index(r)
+        others = self._inputs(self._output)
+        others.remove(r)
+        keys = [f"discount:{o}" if o in self._names else o for o in others]
+        shape = mask.shape[:-1]
+        T = shape[-1]
+        size = self.frame.size
+        k = size - 1
+        o = np.ones(shape + (size,))
+        for key in keys:
+            o *= _commonality(vals[key])
+        o = o[..., 1:]
+        a = np.where(mask[..., j], 0.0, alpha)[..., None, None]
+        signs = _nonempty_signs(size)[1:]
+        # A_t[i, l] = o_t[i] (a_t δ_il + (1 - a_t) s_l)
+        P = o[..., :, None] * (a * np.eye(k) + (1.0 - a) * signs[None, :])
+        P /= np.abs(P).max(axis=(-2, -1), keepdims=True)
+        d = 1
+        while d < T:
+            nxt = P.copy()
+            nxt[..., d:, :, :] = P[..., d:, :, :] @ P[..., :-d, :, :]
+            nxt[..., d:, :, :] /= np.abs(nxt[..., d:, :, :]).max(axis=(-2, -1), keepdims=True)
+            P = nxt
+            d *= 2
+        v0 = np.ones(k) if initial is None else _commonality(np.asarray(initial.values))[..., 1:]
+        V = np.einsum("...tij,...j->...ti", P, np.broadcast_to(v0, shape[:-1] + (k,)))
+        Q = np.zeros(shape + (size,))
+        Q[..., 1:] = np.maximum(V, 0.0)
+        Q /= np.maximum(Q.max(axis=-1, keepdims=True), np.finfo(float).tiny)
+        fused = _from_commonality(Q)
+        fused[..., 0] = 0.0
+        np.maximum(fused, 0.0, out=fused)
+        s_ = fused.sum(axis=-1)
+        if np.any(s_ <= 0.0):
+            names = self._inputs(self._output)
+            pos = [tuple(int(i) for i in p) for p in np.argwhere(s_ <= 0.0)]
+            raise TotalConflictError(
+                f"Fusion.run: total conflict (K = 1) between {', '.join(names)} at (*lead, t) = "
+                f"{', '.join(map(str, pos[:10]))}{' ...' if len(pos) > 10 else ''}: Dempster's "
+                "rule is undefined there.", positions=pos, sources=names)
+        fused /= s_[..., None]
+        # the recursion's own mass (its own discount) and what entered the node (the fusion's too)
+        prev = np.empty(shape + (size,))
+        prev[..., 0, :] = _vacuous_values((), size) if initial is None else np.asarray(initial.values)
+        prev[..., 1:, :] = fused[..., :-1, :]
+        src = self._graph.nodes[r]["source"]
+        rel = float(src.previous_reliability)
+        mine = prev * rel
+        mine[..., -1] += 1.0 - rel
+        own[r] = mask_values(mine, mask[..., j])
+        vals[f"discount:{r}"] = self._discounted(r, own[r])
+        return fused
+
     def _combine(self, node: str, masses: dict[str, np.ndarray], where: str = "Fusion.run",
                  t0: int | None = 0) -> tuple[np.ndarray, np.ndarray | None]:
         """One combination node: (values, K of its conjunctive combination or None)."""
@@ -932,7 +1025,11 @@ class Fusion:
             for node in self._order:
                 if node not in downstream:
                     vals[node] = self._combine(node, vals)[0]
-            fused = self._run_loop(vals, own, mask, L, int(offset), lead, T, initial)
+            alpha = self._scan_reliability()
+            if alpha is not None:
+                fused = self._run_scan(vals, own, mask, initial, alpha)
+            else:
+                fused = self._run_loop(vals, own, mask, L, int(offset), lead, T, initial)
             conflict = self._conflict([vals[f"discount:{s}"] for s in self._names], {})
             decision = _decide(self.frame, fused, self.decision)
         else:

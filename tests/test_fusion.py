@@ -45,11 +45,15 @@ def inputs(lead: tuple[int, ...], T: int, seed: int = 0) -> dict[str, np.ndarray
 
 
 class NoFastRecursion(TemporalRecursion):
-    """The paper's recursion, but hiding ``passthrough`` so that fusion takes the loop."""
+    """A recursion that hides ``passthrough`` and ``previous_reliability``, so that fusion loops over time."""
 
     @property
     def passthrough(self) -> bool:
         return False
+
+    @property
+    def previous_reliability(self):
+        return None
 
 
 def oracle(srcs: list, xs: dict, mask: np.ndarray, lengths: np.ndarray | None, T: int) -> np.ndarray:
@@ -128,9 +132,10 @@ def test_vectorised_recursion_equals_loop_over_long_run():
     np.testing.assert_allclose(a.conflict, b.conflict, rtol=1e-9, atol=1e-12)
 
 
-def test_chunks_with_offset_and_initial_equal_one_run():
+@pytest.mark.parametrize("reliability", [1.0, 0.8])
+def test_chunks_with_offset_and_initial_equal_one_run(reliability):
     T, cut = 30, 13
-    srcs = sensors() + [TaskProgress(expected_length=20), TemporalRecursion()]
+    srcs = sensors() + [TaskProgress(expected_length=20), TemporalRecursion(reliability=reliability)]
     fusion = Fusion(F, srcs)
     xs = inputs((2,), T)
     mask = np.random.default_rng(2).random((2, T, 5)) < 0.2
@@ -420,3 +425,17 @@ def test_recursion_on_a_three_hypothesis_frame(lead, monkeypatch):
     slow = Fusion(f3, srcs[:2] + [NoFastRecursion(frame=f3)]).run(xs, dropout=mask)
     assert fast.allclose(slow, rtol=1e-10, atol=1e-12)
     assert fast.allclose(Fusion(f3, srcs).run_streaming(xs, dropout=mask), rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("reliability, lead", [(0.95, ()), (0.5, (2,)), (0.999, ())])
+def test_discounted_recursion_scan_equals_loop(reliability, lead):
+    T = 600
+    xs = inputs(lead, T, seed=21)
+    mask = DropoutSchedule.bursts(None, 0.15, 5, seed=2).mask(T, ["epoc", "kinect", "myo", "context", "previous"], lead)
+    scan = Fusion(F, sensors() + [TaskProgress(expected_length=50), TemporalRecursion(reliability=reliability)],
+                  discount={"previous": 0.9})
+    loop = Fusion(F, sensors() + [TaskProgress(expected_length=50), NoFastRecursion(reliability=reliability)],
+                  discount={"previous": 0.9})
+    assert scan._scan_reliability() == pytest.approx(0.9 * reliability) and loop._scan_reliability() is None
+    a, b = scan.run(xs, dropout=mask), loop.run(xs, dropout=mask)
+    assert a.allclose(b, rtol=1e-9, atol=1e-11)
