@@ -33,6 +33,7 @@ _EXPORTS: dict[str, str] = {
     "nonspecificity": "evidence._measures",
     "jousselme_distance": "evidence._measures",
     "conjunctive_weights": "evidence._measures",
+    "from_conjunctive_weights": "evidence._measures",
     # decisions
     "decide": "evidence.decision",
     # sources, registry, fusion, dropout
