@@ -119,15 +119,26 @@ def main() -> None:
             if missing:
                 raise SystemExit(f"streams not found: {missing}")
             eng = session.start()
+            compute: list[tuple[float, int]] = []
+            poll = eng.poll
+
+            def timed_poll(now, limit=None):  # the engine's own work, apart from scheduling
+                t = time.perf_counter()
+                out = poll(now, limit)
+                if out:
+                    compute.append((time.perf_counter() - t, len(out)))
+                return out
+
+            eng.poll = timed_poll
             summary = session.run(duration=args.duration)
         child.join(args.duration + 60.0)
         log = np.load(log_path)
-        _report(args, summary, eng, log)
+        _report(args, summary, eng, log, compute)
     finally:
         shutil.rmtree(work, ignore_errors=True)
 
 
-def _report(args: argparse.Namespace, summary, eng, log) -> None:
+def _report(args: argparse.Namespace, summary, eng, log, compute) -> None:
     from earlyturn.data.channels import STREAMS
 
     names = [str(n) for n in log["streams"]]
@@ -178,6 +189,15 @@ def _report(args: argparse.Namespace, summary, eng, log) -> None:
     for label, x in rows:
         m, p, mx = _stats(x[np.isfinite(x)])
         print(f"| {label} | {m:.2f} | {p:.2f} | {mx:.2f} |")
+    one = np.array([c for c, k in compute if k == 1])
+    if one.size:
+        m, p, mx = _stats(one)
+        print(f"| engine work for one frame (framing, features, LSTMs, fusion) | {m:.2f} | "
+              f"{p:.2f} | {mx:.2f} |")
+    load = os.getloadavg()
+    print()
+    print(f"load average during the run (1/5/15 min, 2 cores shared with other work): "
+          f"{load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f}")
     print()
     print(f"frames: {n} of {expected} expected, {gaps} gaps in the frame index (dropped "
           f"frames), {summary.n_deadline} emitted by deadline, {late} late samples "

@@ -750,7 +750,9 @@ class LiveSummary:
     late, non_monotonic, invalid, received : dict of str to int
         Per stream (see :class:`LiveFusion`).
     connections : list of (float, str, str)
-        ``(session time, stream, "connected" | "disconnected" | "resolved")``.
+        ``(session time, stream, what)``: ``"resolved"``, ``"connected"``,
+        ``"disconnected"``, or ``"refused: <reason>"`` for a stream that
+        appeared while running and did not fit its spec.
     recording : Path or None
     """
 
@@ -971,7 +973,7 @@ class LiveSession:
             Called with each frame after it is published.
         idle_stop : float, optional
             End when no stream has delivered for this many session seconds
-            (after at least one did), once the pending frames are out.
+            (after at least one did).
 
         Returns
         -------
@@ -1070,7 +1072,14 @@ class LiveSession:
         slot.next_try = local + 0.25
         found = slot.resolver.results() if slot.resolver is not None else []
         if found:
-            self._open(name, found[0])
+            try:
+                self._open(name, found[0])
+            except LiveError as exc:
+                # a stream that appears while running and does not fit is not used (the
+                # session goes on with the sensor dropped); the summary says why
+                slot.inlet = None
+                slot.next_try = local + 5.0
+                self._connections.append((self._now(), name, f"refused: {exc}"))
 
     def _refresh_offsets(self) -> None:
         for slot in self._inlets.values():

@@ -481,6 +481,24 @@ def test_a_stream_with_extra_channels_is_read_by_label_and_a_bad_one_is_refused(
     del outlet, bad_outlet
 
 
+def test_a_stream_that_appears_while_running_and_does_not_fit_is_refused_not_fatal(world):
+    pylsl = import_pylsl()
+    sfx = unique_suffix()
+    cfg = LiveConfig(resolve_timeout=0.1, output_name="belief" + sfx).with_suffix(sfx)
+    with LiveSession(world["models"], cfg) as sess:
+        assert len(sess.connect(timeout=0.1)) == 8
+        sess.start()
+        bad = pylsl.StreamOutlet(pylsl.StreamInfo("Myo-EMG" + sfx, "EMG", 3, 200.0,
+                                                  pylsl.cf_float32, "bad" + sfx))
+        summary = sess.run(max_frames=40)  # 2 s of real time, no sensor at all
+        del bad
+    assert [f.index for f in summary.frames] == list(range(40))
+    assert not any(any(f.present.values()) for f in summary.frames)
+    refused = [w for _, s, w in summary.connections if s == "Myo-EMG"]
+    assert refused and refused[0].startswith("refused: The LSL stream for 'Myo-EMG' has no "
+                                             "channel labels and 3 channels")
+
+
 # ----------------------------------------------------------------------------- the CLI
 
 def test_cli_verbs_are_registered_and_fail_clearly(world, tmp_path):

@@ -65,8 +65,8 @@ def live_cmd(
         cfg = replace(cfg, **over)
         if suffix:
             cfg = cfg.with_suffix(suffix)
-        session = LiveSession(models, cfg, record=record,
-                              lsl_config=lsl_config)
+        session = LiveSession(models, cfg, record=record, lsl_config=lsl_config,
+                              keep_frames=False)  # runs for hours: keep counts, not frames
     except (LiveError, ExperimentError) as e:
         raise _fail(str(e)) from None
     stop = threading.Event()
