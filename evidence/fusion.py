@@ -1116,16 +1116,21 @@ class Fusion:
         W -= S0
         cont = (start < 0)[..., None, :]
         W += np.where(cont, c_log[..., :, None], 0.0)
-        Z = cont & c_zero[..., :, None]
-        if np.any(zero):
-            all_zero = zero.all(axis=-1)
-            if np.array_equal(all_zero, zero.any(axis=-1)):
-                # every subset is zero throughout the block or never (e.g. q(Ω) of Bayesian masses)
-                Z |= all_zero[..., None]
-            else:
-                last_zero = np.maximum.accumulate(np.where(zero, ar, -1), axis=-1)
-                Z |= last_zero >= np.maximum(start, 0)[..., None, :]
-        np.copyto(W, -np.inf, where=Z)
+        any_zero = zero.any(axis=-1)
+        all_zero = zero.all(axis=-1)
+        if np.array_equal(all_zero, any_zero):
+            # every subset is zero throughout the block or never (e.g. q(Ω) of Bayesian masses):
+            # whole rows, and the rows carried as zero from the block before until the first reset
+            W[all_zero] = -np.inf
+            extra = c_zero & ~all_zero
+            if extra.any():
+                np.copyto(W, -np.inf, where=cont & extra[..., :, None])
+            z_last = all_zero | ((start[..., -1] < 0)[..., None] & c_zero)
+        else:
+            last_zero = np.maximum.accumulate(np.where(zero, ar, -1), axis=-1)
+            Z = (last_zero >= np.maximum(start, 0)[..., None, :]) | (cont & c_zero[..., :, None])
+            np.copyto(W, -np.inf, where=Z)
+            z_last = Z[..., :, -1].copy()
         mx = W.max(axis=-2)
         dead = ~np.isfinite(mx)
         if np.any(dead):
@@ -1139,11 +1144,21 @@ class Fusion:
         Qt = np.empty(lead + (size, C))
         Qt[..., 0, :] = 0.0
         np.exp(W, out=Qt[..., 1:, :])
-        fused_t = _from_commonality(np.moveaxis(Qt, -2, -1))  # back to (*lead, C, 2**n)
-        fused_t[..., 0] = 0.0
-        np.maximum(fused_t, 0.0, out=fused_t)
-        fused_t /= fused_t.sum(axis=-1, keepdims=True)
-        fused = fused_t
+        if size == 4:  # binary frame: Möbius and normalisation row by row, contiguous
+            q1, q2, q3 = Qt[..., 1, :], Qt[..., 2, :], Qt[..., 3, :]
+            m1 = np.maximum(q1 - q3, 0.0)
+            m2 = np.maximum(q2 - q3, 0.0)
+            inv = 1.0 / (m1 + m2 + q3)
+            fused = np.empty(shape + (4,))
+            fused[..., 0] = 0.0
+            np.multiply(m1, inv, out=fused[..., 1])
+            np.multiply(m2, inv, out=fused[..., 2])
+            np.multiply(q3, inv, out=fused[..., 3])
+        else:
+            fused = _from_commonality(np.moveaxis(Qt, -2, -1))  # back to (*lead, C, 2**n)
+            fused[..., 0] = 0.0
+            np.maximum(fused, 0.0, out=fused)
+            fused /= fused.sum(axis=-1, keepdims=True)
         prev = np.empty(shape + (size,))
         prev[..., 0, :] = c_prev
         prev[..., 1:, :] = fused[..., :-1, :]
@@ -1151,8 +1166,7 @@ class Fusion:
         q_raw *= _commonality_t(prev)
         K = np.clip(1.0 - np.einsum("...ac,a->...c", q_raw, _nonempty_signs(size)), 0.0, 1.0)
         last = W[..., :, -1]
-        zl = Z[..., :, -1]
-        new_carry = (np.where(zl, 0.0, last), zl.copy(), fused[..., -1, :].copy())
+        new_carry = (np.where(z_last, 0.0, last), z_last, fused[..., -1, :].copy())
         return fused, K, prev, new_carry
 
     def _run_loop(self, vals: dict[str, np.ndarray], own: dict[str, np.ndarray], mask: np.ndarray,
