@@ -397,8 +397,10 @@ def test_live_over_loopback_equals_replay_and_its_record_replays_the_same(world,
     from earlyturn.replay import replay
 
     sfx = unique_suffix()
+    # a generous grace and timeout (session seconds; a quarter of that in real time at 4x):
+    # a simulator thread starved by a loaded machine must not make samples late here
     summary, log, got = _session(world, sfx, record=tmp_path / "live_recording.xdf",
-                                 consumer=True)
+                                 consumer=True, grace=2.0, timeout=2.0)
     assert summary.n_frames == 240 and [f.index for f in summary.frames] == list(range(240))
     assert sum(summary.late.values()) == 0, summary.late
     np.testing.assert_allclose(_bel(summary.frames), replayed.belief["requesting"], atol=1e-9)
