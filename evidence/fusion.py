@@ -1049,12 +1049,12 @@ class Fusion:
                     if node not in downstream:
                         sl[node], Ks[node] = self._combine(node, sl, "Fusion.run", c0)
                 if fast:
-                    f, Ks[self._output], prev, carry = self._fast_block(sl, mask[..., c0:c1, :], carry, c0)
-                    own[r][..., c0:c1, :] = prev
-                    sl[f"discount:{r}"] = prev
+                    f, Ks[self._output], carry = self._fast_block(
+                        sl, mask[..., c0:c1, :], carry, c0, fused[..., c0:c1, :], own[r][..., c0:c1, :])
+                    sl[f"discount:{r}"] = own[r][..., c0:c1, :]
                 else:
                     f = sl[self._output]
-                fused[..., c0:c1, :] = f
+                    fused[..., c0:c1, :] = f
                 conflict[..., c0:c1] = self._conflict([sl[f"discount:{s}"] for s in self._names], Ks)
                 decision[..., c0:c1] = _decide(self.frame, f, self.decision)
         return Trace(self.frame, self._names, _wrap(self.frame, fused), conflict,
@@ -1077,15 +1077,18 @@ class Fusion:
         return logq, zero, np.asarray(initial.values)
 
     def _fast_block(self, sl: dict[str, np.ndarray], mask: np.ndarray, carry: tuple[np.ndarray, ...],
-                    c0: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[np.ndarray, ...]]:
+                    c0: int, fused: np.ndarray, prev: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, ...]]:
         """Undiscounted recursion into a Dempster output, for one block of frames.
 
         ``fused_t = fused_{t-1} ⊕ others_t`` makes ``Q_t(A) ∝ Π_{s in window} q_s(A)``
         for ``A ≠ ∅``, the window starting at the last frame where the
         recursion was dropped (or carrying on from the block before, whose
         normalised log-commonality is ``carry``). A zero commonality anywhere
-        in the window zeroes that subset. Returns (fused, K, the recursion's
-        own mass = previous fused mass, vacuous where dropped, new carry).
+        in the window zeroes that subset. Writes the fused masses into
+        ``fused`` and the recursion's own mass (the previous fused mass,
+        vacuous where dropped) into ``prev``, both ``(*lead, C, 2**n)``;
+        returns (fused, K, new carry).
 
         The block works subset-major, ``(*lead, 2**n, C)``, so that every pass
         along time (cumulative sums, running maxima) reads contiguous memory.
@@ -1149,25 +1152,24 @@ class Fusion:
             m1 = np.maximum(q1 - q3, 0.0)
             m2 = np.maximum(q2 - q3, 0.0)
             inv = 1.0 / (m1 + m2 + q3)
-            fused = np.empty(shape + (4,))
             fused[..., 0] = 0.0
             np.multiply(m1, inv, out=fused[..., 1])
             np.multiply(m2, inv, out=fused[..., 2])
             np.multiply(q3, inv, out=fused[..., 3])
         else:
-            fused = _from_commonality(np.moveaxis(Qt, -2, -1))  # back to (*lead, C, 2**n)
-            fused[..., 0] = 0.0
-            np.maximum(fused, 0.0, out=fused)
-            fused /= fused.sum(axis=-1, keepdims=True)
-        prev = np.empty(shape + (size,))
+            m = _from_commonality(np.moveaxis(Qt, -2, -1))  # back to (*lead, C, 2**n)
+            m[..., 0] = 0.0
+            np.maximum(m, 0.0, out=m)
+            np.divide(m, m.sum(axis=-1, keepdims=True), out=fused)
         prev[..., 0, :] = c_prev
         prev[..., 1:, :] = fused[..., :-1, :]
-        prev = mask_values(prev, reset)
+        if reset.any():
+            prev[reset] = _vacuous_values((), size)  # our own array: mask in place
         q_raw *= _commonality_t(prev)
         K = np.clip(1.0 - np.einsum("...ac,a->...c", q_raw, _nonempty_signs(size)), 0.0, 1.0)
         last = W[..., :, -1]
         new_carry = (np.where(z_last, 0.0, last), z_last, fused[..., -1, :].copy())
-        return fused, K, prev, new_carry
+        return fused, K, new_carry
 
     def _run_loop(self, vals: dict[str, np.ndarray], own: dict[str, np.ndarray], mask: np.ndarray,
                   L: np.ndarray | None, offset: int, lead: tuple[int, ...], T: int,
