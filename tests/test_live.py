@@ -18,6 +18,8 @@ import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
 
 from earlyturn.data.channels import STREAMS  # noqa: E402
 from earlyturn.live import (  # noqa: E402
@@ -129,15 +131,24 @@ def test_engine_fed_a_whole_recording_equals_replay(model, recording, replayed):
         assert [not f.present[s] for f in frames] == replayed.dropped[s].tolist()
 
 
-@pytest.mark.parametrize("seed", [0, 1])
-def test_chunks_in_any_order_before_their_frame_give_the_same_frames(model, recording,
-                                                                     replayed, seed):
-    """Samples are placed by timestamp: chunking and arrival order do not matter."""
+@settings(max_examples=6, deadline=None)
+@given(chunk=st.integers(1, 40), seed=st.integers(0, 2**16),
+       step=st.sampled_from([0.013, 0.05, 0.31, 5.0]))
+def test_chunking_arrival_order_and_poll_cadence_do_not_change_the_frames(
+        model, recording, replayed, chunk, seed, step):
+    """Samples are placed by timestamp: how they are chunked, the order chunks arrive in
+    (before their frames go out) and how often the engine is polled do not matter."""
     eng = LiveFusion(model, start=recording.start)
-    _feed_all(eng, recording, chunk=7, rng=np.random.default_rng(seed))
-    frames = eng.poll(recording.start + CROP + 1.0, limit=replayed.n_frames)
+    _feed_all(eng, recording, chunk=chunk, rng=np.random.default_rng(seed))
+    frames, now = [], recording.start
+    while len(frames) < replayed.n_frames:  # bounded: the clock passes the end in finite steps
+        now += step
+        frames += eng.poll(now, limit=replayed.n_frames - len(frames))
+    assert [f.index for f in frames] == list(range(replayed.n_frames))
     np.testing.assert_allclose(_bel(frames), replayed.belief["requesting"], atol=1e-9)
-    assert sum(eng.late.values()) == 0 and sum(eng.non_monotonic.values()) > 0
+    assert [f.decision for f in frames] == replayed.decision.tolist()
+    assert sum(eng.late.values()) == 0
+    assert sum(eng.non_monotonic.values()) > 0  # shuffled chunks do arrive out of order
 
 
 def test_frame_by_frame_streaming_equals_one_poll(model, recording, replayed):
@@ -406,6 +417,9 @@ def test_live_over_loopback_equals_replay_and_its_record_replays_the_same(world,
     np.testing.assert_allclose(_bel(summary.frames), replayed.belief["requesting"], atol=1e-9)
     np.testing.assert_allclose([f.conflict for f in summary.frames], replayed.conflict,
                                atol=1e-9)
+    np.testing.assert_allclose([f.plausibility["requesting"] for f in summary.frames],
+                               replayed.plausibility["requesting"], atol=1e-9)
+    assert [f.decision for f in summary.frames] == replayed.decision.tolist()
     # the robot's side: the outlet's header and rows
     sensors = ["myo", "epoc", "kinect"]
     assert got["labels"] == output_labels(sensors)
