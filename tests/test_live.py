@@ -515,6 +515,30 @@ def test_a_stream_that_appears_while_running_and_does_not_fit_is_refused_not_fat
                                              "channel labels and 3 channels")
 
 
+@pytest.mark.parametrize("mode", ["stall", "disconnect"])
+def test_stream_sim_loops_on_with_increasing_stamps_and_withholds_dropped_frames(world, mode):
+    from earlyturn.live_sim import StreamSim, load_for_streaming
+
+    rec = load_for_streaming(world["recording"])
+    sim = StreamSim(rec, speed=200.0, loop=True, suffix=unique_suffix(), lead=0.0, mode=mode,
+                    dropout="myo:intervals=3-5")
+    try:
+        log = sim.play(duration=1.5 * CROP)  # no consumer needed; 0.1 s of real time
+    finally:
+        sim.close()
+    rel_last = log.last - log.session_start
+    assert CROP < rel_last.max() <= 1.5 * CROP + 0.05  # went round once more
+    for j, name in enumerate(log.streams):
+        mine = rel_last[log.stream == j]
+        assert (np.diff(mine) >= 0).all(), name
+        if STREAMS[name].sensor == "myo":  # nothing of the Myo in [3, 5) s, either round
+            assert not ((mine >= 3.0) & (mine < 4.99)).any()
+            assert not ((mine >= CROP + 3.0) & (mine < CROP + 4.99)).any()
+    assert log.dropped > 0
+    kinds = sorted({k for _, _, k in log.events})
+    assert kinds == ([] if mode == "stall" else ["closed", "opened"])
+
+
 # ----------------------------------------------------------------------------- the CLI
 
 def test_cli_verbs_are_registered_and_fail_clearly(world, tmp_path):
