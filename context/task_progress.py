@@ -126,8 +126,10 @@ class TaskProgress(EvidenceSource):
             raise ValueError(f"TaskProgress {self.name!r} needs the segment lengths L: pass lengths to the "
                              "fusion (FusionState.lengths), or set expected_length for streams. Got neither.")
         arr = np.asarray(lengths, dtype=float)
-        if np.any(~np.isfinite(arr)) or np.any(arr <= 0):
-            raise ValueError(f"TaskProgress {self.name!r}: segment lengths must be positive. Got {lengths!r}.")
+        if np.any(~np.isfinite(arr)) or np.any(arr < 0):
+            raise ValueError(f"TaskProgress {self.name!r}: segment lengths must be >= 0. Got {lengths!r}.")
+        # an empty segment has only padding frames (the fusion drops them); avoid 0/0 there
+        arr = np.maximum(arr, 1.0)
         try:
             return np.broadcast_to(arr, lead)
         except ValueError:

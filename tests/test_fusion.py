@@ -439,3 +439,14 @@ def test_discounted_recursion_scan_equals_loop(reliability, lead):
     assert scan._scan_reliability() == pytest.approx(0.9 * reliability) and loop._scan_reliability() is None
     a, b = scan.run(xs, dropout=mask), loop.run(xs, dropout=mask)
     assert a.allclose(b, rtol=1e-9, atol=1e-11)
+
+
+@pytest.mark.parametrize("recursion", [TemporalRecursion(), TemporalRecursion(reliability=0.5)])
+def test_empty_segment_in_a_batch_is_all_padding(recursion):
+    srcs = sensors() + [TaskProgress(), recursion]
+    xs = inputs((2,), 4)
+    for run in ("run", "run_streaming"):
+        trace = getattr(Fusion(F, srcs), run)(xs, lengths=np.array([0, 3]))
+        np.testing.assert_array_equal(trace.decision[0], [-1, -1, -1, -1])
+        assert not trace.present[0].any() and trace.present[1, :3].all()
+        np.testing.assert_array_equal(trace.conflict[0], 0.0)
