@@ -177,6 +177,12 @@ class Mutates(_Base):
         return super().evaluate(x, mask=mask, state=state)
 
 
+class StepMutates(_Base):
+    def step(self, x_t, *, dropped=False, state=None):
+        x_t[...] = 0.5
+        return super().step(x_t, dropped=dropped, state=state)
+
+
 class IgnoresMask(_Base):
     def evaluate(self, x, *, mask=None, state=None):
         return super().evaluate(x)
@@ -222,6 +228,7 @@ class LeadBlind(_Base):
 
 @pytest.mark.parametrize("cls, check", [
     (Mutates, "input_not_modified"),
+    (StepMutates, "input_not_modified"),
     (IgnoresMask, "mask_gives_vacuous"),
     (StreamsDifferently, "streaming_equals_batch"),
     (WrongShape, "valid_mass"),

@@ -302,6 +302,25 @@ def check_source(source: Any, example_input: Any = None, *, state: FusionState |
         evaluate(fresh(), rw)
         if not np.array_equal(rw, arr, equal_nan=True):
             return FAILED, "evaluate() changed the values of its input array"
+        if getattr(source, "streaming", False) and base is not None:
+            src = fresh()
+            lead, T = tuple(base.batch_shape[:-1]), base.batch_shape[-1]
+            src.reset(lead)
+            rw = np.array(arr, copy=True)
+            for t in range(T):
+                x_t = _slice_t(rw, t, event_ndim)
+                x_t.flags.writeable = False
+                p = None if state is None or state.previous is None or t == 0 else state.previous[(Ellipsis, t)]
+                try:
+                    src.step(x_t, dropped=False, state=FusionState(
+                        t=(0 if state is None else state.offset) + t,
+                        lengths=None if state is None else state.lengths, previous=p, batch_shape=lead))
+                except ValueError as exc:
+                    if "read-only" in str(exc):
+                        return FAILED, f"step() writes into its input: {exc}"
+                    raise
+            if not np.array_equal(rw, arr, equal_nan=True):
+                return FAILED, "step() changed the values of its input"
         return PASSED, ""
     run("input_not_modified", c_input)
 
