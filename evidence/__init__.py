@@ -44,8 +44,12 @@ _EXPORTS: dict[str, str] = {
     "available_sources": "evidence._registry",
     "load_source": "evidence._registry",
     "register_source": "evidence._registry",
+    "unregister_source": "evidence._registry",
+    "get_source_class": "evidence._registry",
+    "SourceInfo": "evidence._registry",
     "Fusion": "evidence.fusion",
     "Trace": "evidence.fusion",
+    "FrameResult": "evidence.fusion",
     "DropoutSchedule": "evidence.dropout",
     "dropout_mask": "evidence.dropout",
     # exceptions

@@ -194,11 +194,7 @@ def test_conformance_kit():
     testing = pytest.importorskip("evidence.testing._conformance")
     src, X, L, y = fitted()
     result = testing.check_source(src, X[:2, :6], raise_on_failure=False)
-    failed = dict(result.failed)
-    # the kit compares object-valued parameters (pipeline, source) by ==, i.e. identity,
-    # so a clone never "keeps" them; everything else must pass
-    failed.pop("clone_params", None)
-    assert not failed, result
+    assert not dict(result.failed), result
 
 
 @pytest.mark.slow  # torch import and training: seconds, not milliseconds

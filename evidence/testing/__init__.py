@@ -18,6 +18,7 @@ from typing import Any
 _EXPORTS = {
     "check_source": "evidence.testing._conformance",
     "CheckResult": "evidence.testing._conformance",
+    "Check": "evidence.testing._conformance",
 }
 _SUBMODULES = {"reference", "strategies"}
 

@@ -143,6 +143,10 @@ def _params_equal(a: Any, b: Any) -> bool:
         return a.keys() == b.keys() and all(_params_equal(a[k], b[k]) for k in a)
     if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
         return type(a) is type(b) and len(a) == len(b) and all(_params_equal(x, y) for x, y in zip(a, b))
+    if hasattr(a, "get_params") and hasattr(b, "get_params") and not isinstance(a, type):
+        # nested estimators (a wrapper's inner source or pipeline) compare by
+        # type and parameters, as scikit-learn's clone does, not by identity
+        return type(a) is type(b) and _params_equal(a.get_params(), b.get_params())
     if callable(a) and callable(b) and not isinstance(a, type):
         return a is b or getattr(a, "__qualname__", None) == getattr(b, "__qualname__", None)
     try:
