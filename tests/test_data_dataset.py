@@ -201,4 +201,4 @@ def test_cli_verbs(small, tmp_path):
     r = runner.invoke(app, ["simulate", str(small), "--subjects", "1", "--trials", "1"])
     assert r.exit_code == 2 and "exists" in r.output
     r = runner.invoke(app, ["info", str(tmp_path)])
-    assert r.exit_code == 2 and "dataset_description.json" in r.output
+    assert r.exit_code == 2 and "dataset_description.json" in r.output.replace("\n", "")  # rich wraps paths

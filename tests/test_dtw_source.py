@@ -326,11 +326,12 @@ def test_mapping_gives_valid_masses_and_keeps_the_nearest(delta, temperature, sc
     srt = np.sort(delta, axis=1)
     tie = finite & (srt[:, 0] == srt[:, 1])
     np.testing.assert_allclose(v[tie, frame.full], 1.0)  # two nearest equally close: abstain
-    clear = finite & (srt[:, 0] < srt[:, 1])
-    if clear.any():
-        best = np.argmin(delta[clear], axis=1)
-        assert (np.argmax(singles[clear], axis=1) == best).all() or np.allclose(
-            v[clear, frame.full], 1.0)
+    # wherever the mass commits to anything (m(Omega) < 1), it backs the nearest template;
+    # a margin so small that exp(-margin/s) rounds to 1 abstains row by row
+    committed = finite & (srt[:, 0] < srt[:, 1]) & (v[:, frame.full] < 1.0)
+    if committed.any():
+        best = np.argmin(delta[committed], axis=1)
+        assert (np.argmax(singles[committed], axis=1) == best).all()
 
 
 def test_three_classes():
