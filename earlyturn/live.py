@@ -3,7 +3,7 @@
 ``earlyturn live --models DIR`` is the operating-room component of the paper's
 system (Zhou & Wachs, section III): it resolves one LSL inlet per device stream
 of the three sensors (:data:`~earlyturn.data.channels.STREAMS`), cuts 20 Hz
-frames *by timestamp* with the recordings' own :class:`~earlyturn.data.align.FrameAligner`
+frames *by timestamp* with the recordings' own :class:`~earlyturn.data.framing.FrameAligner`
 (so that live equals replay), runs the streaming ``step`` of every feature
 pipeline, every per-sensor LSTM and the fusion, and publishes one sample per
 frame on an LSL outlet that the robot reads (``docs/live.md``).
@@ -92,7 +92,7 @@ from typing import Any
 
 import numpy as np
 
-from earlyturn.data.align import FRAME_RATE, FrameAligner, hold_fill
+from earlyturn.data.framing import FRAME_RATE, FrameAligner, hold_fill
 from earlyturn.data.channels import STREAM_ORDER, STREAMS, StreamSpec
 
 __all__ = [

@@ -242,7 +242,7 @@ class ReplayResult:
 
 
 def _aligned(recording: str | Path) -> Any:
-    from earlyturn.data.align import align
+    from earlyturn.data.framing import align
     from earlyturn.data.recordings import read_recording
 
     return align(read_recording(recording))
@@ -294,7 +294,7 @@ def replay(recording: str | Path, models: str | Path, dropout: Sequence[str] | s
     mask = sched.mask(T, model.sensors_) if dropout else np.zeros((T, len(model.sensors_)), bool)
     present = _present(al, model.sensors_, T)
     dropped = {s: mask[:, i] | ~present[:, i] for i, s in enumerate(model.sensors_)}
-    from earlyturn.data.align import hold_fill
+    from earlyturn.data.framing import hold_fill
 
     # the segmenter's rule: hold the last value over gaps; the fusion then drops the sensor
     # on the frames where it delivered nothing (vacuous mass), so held values never vote

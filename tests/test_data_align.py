@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from earlyturn.data.align import FrameAligner, align, hold_fill
+from earlyturn.data.framing import FrameAligner, align, hold_fill
 from earlyturn.data.channels import CHANNELS, STREAM_ORDER, STREAMS
 from earlyturn.data.recordings import Events, Recording, read_recording, write_recording
 from earlyturn.data.xdf import XDFStream
@@ -192,3 +192,13 @@ def test_dropout_ignores_held_slow_channels_and_partial_is_flagged():
     assert ch.dropout[:, 0].tolist() == [False, True, True, True]     # EEG gone = epoc gone
     assert ch.dropout[:, 1].tolist() == [False] * 4
     assert ch.partial[:, 1].tolist() == [False, True, True, True]     # face lost, body on
+
+
+def test_package_level_align_stays_the_function_after_its_module_is_imported():
+    import importlib
+
+    import earlyturn.data as data
+
+    importlib.import_module("earlyturn.data.framing")
+    assert callable(data.align) and data.align.__module__ == "earlyturn.data.framing"
+    assert isinstance(data.FrameAligner, type)

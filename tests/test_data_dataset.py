@@ -12,7 +12,7 @@ from typer.testing import CliRunner
 
 from earlyturn.data import dataset as dsmod
 from earlyturn.data._errors import DatasetError
-from earlyturn.data.align import align, event_frames
+from earlyturn.data.framing import align, event_frames
 from earlyturn.data.channels import CHANNELS
 from earlyturn.data.dataset import default_dataset, default_segments, open_dataset
 from earlyturn.data.recordings import read_recording

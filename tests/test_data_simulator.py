@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from context.workflow import INSTRUMENTS, abdominal_incision_closure
-from earlyturn.data.align import align
+from earlyturn.data.framing import align
 from earlyturn.data.channels import CHANNELS, STREAM_ORDER
 from earlyturn.data.simulator import (CUES, SimulatorParams, _timeline, draw_subject,
                                       simulate_trial)

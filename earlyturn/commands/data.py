@@ -75,7 +75,7 @@ def dataset_info(dataset: Path, *, dropout: bool = True, progress: bool = False)
     """
     import numpy as np
 
-    from earlyturn.data.align import align
+    from earlyturn.data.framing import align
     from earlyturn.data.channels import CHANNELS, SENSORS, channel_sensors
     from earlyturn.data.dataset import open_dataset
     from earlyturn.data.recordings import read_events, read_recording

@@ -6,7 +6,7 @@ module                     what it holds
 ``channels``               the 50-channel spec: sensors, device streams, rates, kinds
 ``xdf``                    XDF writer of our own; strict reader over :mod:`pyxdf`
 ``recordings``             :class:`Recording` (streams + events), ``*_events.tsv``
-``align``                  :class:`FrameAligner` (incremental) and :func:`align` (batch)
+``framing``                :class:`FrameAligner` (incremental) and :func:`align` (batch)
 ``dataset``                BIDS-like layout, ``dataset_description.json``, the cache
 ``segment``                the paper's {X_i, y_i} segments from a dataset
 ``simulator``              the generative model of ``docs/simulator.md``
@@ -31,7 +31,7 @@ _EXPORTS = {
     "XDFStream": "xdf", "XDFFile": "xdf", "write_xdf": "xdf", "read_xdf": "xdf",
     "Events": "recordings", "Recording": "recordings", "read_recording": "recordings",
     "write_recording": "recordings", "read_events": "recordings", "write_events": "recordings",
-    "FrameAligner": "align", "Aligned": "align", "align": "align",
+    "FrameAligner": "framing", "Aligned": "framing", "align": "framing",
     "Dataset": "dataset", "open_dataset": "dataset", "default_dataset": "dataset",
     "default_segments": "dataset",
     "segment_dataset": "segment", "segment_arrays": "segment",

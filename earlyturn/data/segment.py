@@ -21,8 +21,8 @@ duration equal to the median length of all *requesting* states (approximately
   the class balance sets what an F1 score of the requesting class means.
   ``operating_ratio=None`` keeps every candidate.
 
-Frames come from :func:`~earlyturn.data.align.align`, with recorded dropouts
-bridged by :meth:`~earlyturn.data.align.Aligned.filled` (hold the last value;
+Frames come from :func:`~earlyturn.data.framing.align`, with recorded dropouts
+bridged by :meth:`~earlyturn.data.framing.Aligned.filled` (hold the last value;
 the segments file must be finite inside each segment).
 
 The result is written as a :class:`predictors.segments.Segments` file.
@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .align import FRAME_RATE, Aligned, align, event_frames
+from .framing import FRAME_RATE, Aligned, align, event_frames
 from .dataset import Dataset, open_dataset
 from .recordings import read_recording
 
