@@ -581,9 +581,9 @@ class LSTMSource(EvidenceSource):
                train_idx: np.ndarray, val_idx: np.ndarray, rng: np.random.Generator,
                dev: torch.device) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         L = Xc.shape[1]
-        xt = torch.as_tensor(Xc, dtype=torch.float32, device=dev)
-        yt = torch.as_tensor(y, dtype=torch.long, device=dev)
-        ct = torch.as_tensor(counts, dtype=torch.long, device=dev)
+        xt = torch.tensor(Xc, dtype=torch.float32, device=dev)  # copies: inputs may be read-only
+        yt = torch.tensor(y, dtype=torch.long, device=dev)
+        ct = torch.tensor(counts, dtype=torch.long, device=dev)
         steps = torch.arange(L, device=dev)[None, :]
         if self.target == "every_step":
             loss_mask = steps < ct[:, None]
@@ -709,7 +709,7 @@ class LSTMSource(EvidenceSource):
         net = self._get_net64()
         dev = next(net.parameters()).device
         with _threads(self.threads), torch.no_grad():
-            logits = net(torch.as_tensor(xc, dtype=torch.float64, device=dev))
+            logits = net(torch.tensor(xc, dtype=torch.float64, device=dev))
             if want == "logits":
                 return logits.cpu().numpy()
             return torch.softmax(logits / self.temperature_, dim=-1).cpu().numpy()

@@ -654,3 +654,18 @@ def test_temperature_then_discount_composes_the_two_calibrations(data):
     assert acc.reliability_ == pytest.approx(np.clip(2 * (Pa.argmax(1) == la).mean() - 1, 0, 1))
     m = both.evaluate(np.nan_to_num(X[:1, :3]))
     np.testing.assert_allclose(m.values[..., 3], 1 - both.reliability_, atol=1e-15)
+
+
+def test_fit_and_predict_accept_read_only_arrays():
+    # Segments hands out read-only views; torch must not warn (warnings are errors here)
+    from predictors.lstm import LSTMSource, toy_segments
+    from evidence import Frame
+
+    X, y, lengths, groups = toy_segments(16, 6, 2, seed=3)
+    for a in (X, y, lengths):
+        a.setflags(write=False)
+    src = LSTMSource("m", Frame(["operating", "requesting"]), hidden_size=3, max_epochs=1,
+                     patience=1, seed=0, threads=1)
+    src.fit(X, y, lengths=lengths, groups=groups)
+    p = src.predict_proba(X, lengths)
+    assert p.shape == X.shape[:2] + (2,)
