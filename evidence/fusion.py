@@ -40,6 +40,7 @@ import csv
 import functools
 import io
 import json
+import math
 import os
 import tempfile
 from collections.abc import Mapping, Sequence
@@ -190,6 +191,25 @@ def _dempster_from_q(q: np.ndarray, names: Sequence[str], where: str,
     return m, np.clip(1.0 - s, 0.0, 1.0)
 
 
+class _Workspace:
+    """Scratch arrays reused from one time block to the next (contiguous views of flat buffers)."""
+
+    def __init__(self) -> None:
+        self._bufs: dict[str, np.ndarray] = {}
+
+    def get(self, name: str, shape: tuple[int, ...], dtype: Any = np.float64) -> np.ndarray:
+        n = math.prod(shape)
+        buf = self._bufs.get(name)
+        if buf is None or buf.size < n or buf.dtype != dtype:
+            buf = self._bufs[name] = np.empty(n, dtype=dtype)
+        return buf[:n].reshape(shape)
+
+
+#: ``m @ _BIN_Q`` = [q({a}), q({b}), q(Ω)] of binary masses [m(∅), m({a}), m({b}), m(Ω)] (sums of two, exact).
+_BIN_Q = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 1]], dtype=np.float64)
+_BIN_Q.flags.writeable = False
+
+
 # ---------------------------------------------------------------------------
 # the result
 # ---------------------------------------------------------------------------
@@ -236,6 +256,44 @@ class FrameResult:
                 f"present={self.present.tolist()!r})")
 
 
+class _Sources(Mapping):
+    """Each source's own mass in a :class:`Trace`, the recursion's built on first access.
+
+    The undiscounted recursion's own mass is the fused mass of the frame
+    before (``initial``, or vacuous, at frame 0), vacuous where the recursion
+    was dropped: derivable from the trace, so the batch run does not write it
+    unless it is read. Iterates in fusion order; pickles as plain arrays.
+    """
+
+    def __init__(self, frame: Frame, ready: Mapping[str, Mass], order: Sequence[str],
+                 previous: tuple[str, np.ndarray, np.ndarray, np.ndarray | None] | None = None) -> None:
+        self._frame = frame
+        self._ready = dict(ready)
+        self._order = tuple(order)
+        self._previous = previous  # (name, fused values, dropped mask (*lead, T), initial values or None)
+
+    def __getitem__(self, name: str) -> Mass:
+        if name not in self._ready and self._previous is not None and name == self._previous[0]:
+            _, fused, dropped, initial = self._previous
+            prev = np.empty(fused.shape)
+            prev[..., 0, :] = _vacuous_values((), fused.shape[-1]) if initial is None else initial
+            prev[..., 1:, :] = fused[..., :-1, :]
+            if dropped.any():
+                prev[dropped] = _vacuous_values((), fused.shape[-1])
+            self._ready[name] = _wrap(self._frame, prev)
+            self._previous = None
+        return self._ready[name]
+
+    def __iter__(self) -> Any:
+        return iter(self._order)
+
+    def __len__(self) -> int:
+        return len(self._order)
+
+    def __repr__(self) -> str:
+        return "{" + ", ".join(f"{k!r}: {self[k]!r}" for k in self._order) + "}"
+
+
 class Trace:
     """Per-frame results of a fusion run: batch ``(*lead, T)`` everywhere.
 
@@ -253,9 +311,10 @@ class Trace:
         Each source's own mass, batch ``(*lead, T)``, vacuous where dropped.
     present : ndarray of bool, ``(*lead, T, n_sources)``
         False where the source was dropped (by dropout or padding).
-    decision : ndarray of int, ``(*lead, T)``
+    decision : ndarray of int, ``(*lead, T)``, or None
         Index (into ``frame``) of the hypothesis chosen from the fused mass by
-        ``decision_method``; -1 where the fused mass is vacuous.
+        ``decision_method``; -1 where the fused mass is vacuous. None: derived
+        from ``fused`` on first access (and kept).
     conflict_threshold : float
         ``high_conflict = conflict > conflict_threshold``.
     decision_method : {"pignistic", "belief", "plausibility"}
@@ -274,19 +333,26 @@ class Trace:
     """
 
     def __init__(self, frame: Frame, source_names: Sequence[str], fused: Mass, conflict: np.ndarray,
-                 sources: Mapping[str, Mass], present: np.ndarray, decision: np.ndarray,
+                 sources: Mapping[str, Mass], present: np.ndarray, decision: np.ndarray | None,
                  conflict_threshold: float, decision_method: str = "pignistic",
                  lengths: np.ndarray | None = None) -> None:
         self.frame = frame
         self.source_names = tuple(source_names)
         self.fused = fused
         self.conflict = np.asarray(conflict, dtype=float)
-        self.sources = dict(sources)
+        self.sources = sources if isinstance(sources, _Sources) else dict(sources)
         self.present = np.asarray(present, dtype=bool)
-        self.decision = np.asarray(decision, dtype=np.int64)
+        self._decision = None if decision is None else np.asarray(decision, dtype=np.int64)
         self.conflict_threshold = float(conflict_threshold)
         self.decision_method = decision_method
         self.lengths = None if lengths is None else np.asarray(lengths)
+
+    @property
+    def decision(self) -> np.ndarray:
+        """Int ``(*lead, T)``: the hypothesis chosen from the fused mass by ``decision_method`` (-1: vacuous)."""
+        if self._decision is None:
+            self._decision = _decide(self.frame, self.fused.values, self.decision_method)
+        return self._decision
 
     # -- queries ---------------------------------------------------------------
     @property
@@ -1018,9 +1084,7 @@ class Fusion:
         downstream: set[str] = set()
         for r in self._recursive:
             downstream |= nx.descendants(self._graph, r) | {r}
-        fused = np.empty(shape + (size,))
-        conflict = np.empty(shape)
-        decision = np.empty(shape, dtype=np.int64)
+        names = self._names
         if self._recursive and not self._fast_recursion():
             for node in self._order:
                 if node not in downstream:
@@ -1030,36 +1094,66 @@ class Fusion:
                 fused = self._run_scan(vals, own, mask, initial, alpha)
             else:
                 fused = self._run_loop(vals, own, mask, L, int(offset), lead, T, initial)
-            conflict = self._conflict([vals[f"discount:{s}"] for s in self._names], {})
-            decision = _decide(self.frame, fused, self.decision)
-        else:
+            conflict = self._conflict([vals[f"discount:{s}"] for s in names], {})
+            sources: Mapping[str, Mass] = {s: _wrap(self.frame, own[s]) for s in names}
+        elif not self._recursive:
             # time blocks of about _BLOCK values keep the temporaries in cache
             block = max(64, _BLOCK // max(1, int(np.prod(lead, dtype=int))))
-            fast = bool(self._recursive)
-            if fast:
-                r = self._recursive[0]
-                own[r] = np.empty(shape + (size,))
-                vals[f"discount:{r}"] = own[r]
-                carry = self._initial_carry(lead, initial)
+            fused = np.empty(shape + (size,))
+            conflict = np.empty(shape)
             for c0 in range(0, T, block):
                 c1 = min(T, c0 + block)
                 sl = {k: v[..., c0:c1, :] for k, v in vals.items()}
                 Ks: dict[str, Any] = {}
                 for node in self._order:
-                    if node not in downstream:
-                        sl[node], Ks[node] = self._combine(node, sl, "Fusion.run", c0)
-                if fast:
-                    f, Ks[self._output], carry = self._fast_block(
-                        sl, mask[..., c0:c1, :], carry, c0, fused[..., c0:c1, :], own[r][..., c0:c1, :])
-                    sl[f"discount:{r}"] = own[r][..., c0:c1, :]
-                else:
-                    f = sl[self._output]
-                    fused[..., c0:c1, :] = f
-                conflict[..., c0:c1] = self._conflict([sl[f"discount:{s}"] for s in self._names], Ks)
-                decision[..., c0:c1] = _decide(self.frame, f, self.decision)
-        return Trace(self.frame, self._names, _wrap(self.frame, fused), conflict,
-                     {s: _wrap(self.frame, own[s]) for s in self._names}, ~mask, decision,
+                    sl[node], Ks[node] = self._combine(node, sl, "Fusion.run", c0)
+                fused[..., c0:c1, :] = sl[self._output]
+                conflict[..., c0:c1] = self._conflict([sl[f"discount:{s}"] for s in names], Ks)
+            sources = {s: _wrap(self.frame, own[s]) for s in names}
+        else:
+            fused, conflict, sources = self._run_fast(vals, own, mask, lead, T, initial, downstream)
+        return Trace(self.frame, names, _wrap(self.frame, fused), conflict, sources, ~mask, None,
                      self.conflict_threshold, self.decision, L)
+
+    def _run_fast(self, vals: dict[str, np.ndarray], own: dict[str, np.ndarray], mask: np.ndarray,
+                  lead: tuple[int, ...], T: int, initial: Mass | None, downstream: set[str]
+                  ) -> tuple[np.ndarray, np.ndarray, Mapping[str, Mass]]:
+        """The undiscounted recursion into a Dempster output, in time blocks: (fused, K, sources).
+
+        Blocks of about :data:`_BLOCK` values (frames x lead positions) keep
+        the temporaries in cache. When the output node reads every source, its
+        K is the overall K and the recursion's own mass (the previous fused
+        mass) is left for the trace to build if it is read; otherwise it is
+        built here and the overall K computed from every source.
+        """
+        size = self.frame.size
+        r = self._recursive[0]
+        j = self._names.index(r)
+        shape = lead + (T,)
+        block = max(64, _BLOCK // max(1, int(np.prod(lead, dtype=int))))
+        others = self._inputs(self._output)
+        others.remove(r)
+        keys = [f"discount:{o}" if o in self._names else o for o in others]
+        single = len(self._order) == 1
+        fused = np.empty(shape + (size,))
+        conflict = np.empty(shape)
+        carry = self._initial_carry(lead, initial)
+        ws = _Workspace()
+        for c0 in range(0, T, block):
+            c1 = min(T, c0 + block)
+            sl = {k: v[..., c0:c1, :] for k, v in vals.items()}
+            for node in self._order:
+                if node not in downstream:
+                    sl[node] = self._combine(node, sl, "Fusion.run", c0)[0]
+            carry = self._fast_block([sl[k] for k in keys], mask[..., c0:c1, j], carry, c0,
+                                     fused[..., c0:c1, :], conflict[..., c0:c1] if single else None, ws)
+        init = None if initial is None else np.asarray(initial.values)
+        ready = {s: _wrap(self.frame, own[s]) for s in self._names if s != r}
+        sources = _Sources(self.frame, ready, self._names, (r, fused, mask[..., j], init))
+        if not single:
+            own[r] = sources[r].values
+            conflict = self._conflict([self._discounted(s, own[s]) for s in self._names], {})
+        return fused, conflict, sources
 
     def _initial_carry(self, lead: tuple[int, ...], initial: Mass | None) -> tuple[np.ndarray, ...]:
         """State of the vectorised recursion before frame 0: (log Q, zero flags, previous fused).
@@ -1076,100 +1170,152 @@ class Fusion:
         np.log(q, out=logq, where=~zero)
         return logq, zero, np.asarray(initial.values)
 
-    def _fast_block(self, sl: dict[str, np.ndarray], mask: np.ndarray, carry: tuple[np.ndarray, ...],
-                    c0: int, fused: np.ndarray, prev: np.ndarray
-                    ) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, ...]]:
-        """Undiscounted recursion into a Dempster output, for one block of frames.
+    def _fast_block(self, arrays: list[np.ndarray], reset: np.ndarray, carry: tuple[np.ndarray, ...],
+                    c0: int, fused: np.ndarray, conflict: np.ndarray | None, ws: _Workspace
+                    ) -> tuple[np.ndarray, ...]:
+        """Undiscounted recursion into a Dempster output, for one block of ``C`` frames.
 
         ``fused_t = fused_{t-1} ⊕ others_t`` makes ``Q_t(A) ∝ Π_{s in window} q_s(A)``
         for ``A ≠ ∅``, the window starting at the last frame where the
-        recursion was dropped (or carrying on from the block before, whose
-        normalised log-commonality is ``carry``). A zero commonality anywhere
-        in the window zeroes that subset. Writes the fused masses into
-        ``fused`` and the recursion's own mass (the previous fused mass,
-        vacuous where dropped) into ``prev``, both ``(*lead, C, 2**n)``;
-        returns (fused, K, new carry).
+        recursion was dropped (``reset``, ``(*lead, C)``), or carrying on from
+        the block before, whose normalised log-commonality is ``carry``. A
+        zero commonality anywhere in the window zeroes that subset.
+        ``arrays`` are the other inputs of the output node, ``(*lead, C, 2**n)``.
+        Writes the fused masses into ``fused`` ``(*lead, C, 2**n)`` and, unless
+        None, the output node's K (every input, the previous fused mass
+        included) into ``conflict`` ``(*lead, C)``; returns the new carry.
 
-        The block works subset-major, ``(*lead, 2**n, C)``, so that every pass
-        along time (cumulative sums, running maxima) reads contiguous memory.
+        One cumulative sum does the whole block: ``H``, of shape ``(*lead, 2,
+        2**n - 1, C + 2)``, holds per non-empty subset the log-commonalities
+        (``H[..., 0, :, :]``) and the zero indicators (``H[..., 1, :, :]``) of
+        the frames after two leading columns, 0 and the carry. After the sum,
+        frame ``t`` of a window that starts at ``s`` is ``H[t + 2] - H[s + 1]``,
+        and ``H[t + 2] - H[0]`` when the window began before the block, so one
+        gather gives every window's log-commonality and zero count.
+        Subset-major, every pass along time reads contiguous memory. K needs
+        no previous masses either: the commonality of ``fused_{t-1}`` is
+        ``Q_{t-1} / s_{t-1}``, ``s`` the normaliser of Dempster's rule.
         """
-        r = self._recursive[0]
-        j = self._names.index(r)
-        others = self._inputs(self._output)
-        others.remove(r)
-        keys = [f"discount:{o}" if o in self._names else o for o in others]
-        shape = mask.shape[:-1]
-        lead, C = shape[:-1], shape[-1]
+        lead, C = reset.shape[:-1], reset.shape[-1]
         size = self.frame.size
+        k = size - 1
         c_log, c_zero, c_prev = carry
-        q_raw = _commonality_t(sl[keys[0]]) if keys else np.ones(lead + (size, C))
-        for k in keys[1:]:
-            q_raw *= _commonality_t(sl[k])
-        q = q_raw[..., 1:, :]  # non-empty subsets only: Dempster's normalisation rescales them together
-        zero = q <= 0.0
-        W = np.zeros(q.shape)
-        np.log(q, out=W, where=~zero)
-        np.cumsum(W, axis=-1, out=W)
-        ar = np.arange(C)
-        reset = mask[..., j]
-        start = np.maximum.accumulate(np.where(reset, ar, -1), axis=-1)  # -1: window began before
-        before = np.maximum(start - 1, 0)
-        S0 = np.take_along_axis(W, np.broadcast_to(before[..., None, :], W.shape), axis=-1)
-        S0[np.broadcast_to((start < 1)[..., None, :], W.shape)] = 0.0
-        W -= S0
-        cont = (start < 0)[..., None, :]
-        W += np.where(cont, c_log[..., :, None], 0.0)
-        any_zero = zero.any(axis=-1)
-        all_zero = zero.all(axis=-1)
-        if np.array_equal(all_zero, any_zero):
-            # every subset is zero throughout the block or never (e.g. q(Ω) of Bayesian masses):
-            # whole rows, and the rows carried as zero from the block before until the first reset
-            W[all_zero] = -np.inf
-            extra = c_zero & ~all_zero
-            if extra.any():
-                np.copyto(W, -np.inf, where=cont & extra[..., :, None])
-            z_last = all_zero | ((start[..., -1] < 0)[..., None] & c_zero)
+        qo = self._others_q(arrays, lead, C, ws)  # (*lead, k, C): Π over the other inputs
+        H = ws.get("H", lead + (k, C + 2))
+        H[..., 0] = 0.0
+        H[..., 1] = c_log
+        lg = H[..., 2:]
+        zero = np.less_equal(qo, 0.0, out=ws.get("zero", qo.shape, bool))
+        with np.errstate(divide="ignore"):
+            np.log(qo, out=lg)
+        # per frame, a common factor does not change Dempster's result: dividing by the largest q
+        # keeps the cumulative sums, and so the rounding of their differences, small
+        top = lg.max(axis=-2)
+        np.maximum(top, -np.finfo(float).max, out=top)  # every q zero: the window is zero anyway
+        lg -= top[..., None, :]
+        any_zero = bool(zero.any())
+        if any_zero:
+            np.copyto(lg, 0.0, where=zero)
+        np.cumsum(H, axis=-1, out=H)
+        # column where each frame's window begins: s + 1 for a window starting at s, 0 before the block
+        ar = np.arange(1, C + 1)
+        off = np.where(reset, ar, 0)
+        np.maximum.accumulate(off, axis=-1, out=off)
+        W = ws.get("W", lead + (k, C))
+        if lead:
+            W[...] = np.take_along_axis(H, off[..., None, :], axis=-1)
         else:
-            last_zero = np.maximum.accumulate(np.where(zero, ar, -1), axis=-1)
-            Z = (last_zero >= np.maximum(start, 0)[..., None, :]) | (cont & c_zero[..., :, None])
-            np.copyto(W, -np.inf, where=Z)
-            z_last = Z[..., :, -1].copy()
+            np.take(H, off, axis=-1, out=W, mode="clip")  # in range; "clip" skips buffering
+        np.subtract(H[..., 2:], W, out=W)
+        z_last = np.zeros(lead + (k,), dtype=bool)
+        if any_zero or c_zero.any():
+            # 1 + the last frame with q(A) = 0 (0: carried from the block before, -1: none); the
+            # window of frame t holds a zero iff that is >= its first column. On one recording,
+            # only the subsets that have a zero.
+            rows = np.flatnonzero(zero.any(axis=-1) | c_zero) if not lead else slice(None)
+            lz = ws.get("lz", lead + (k, C), np.intp)[rows]
+            lz[...] = -1
+            zr = zero[rows]
+            np.copyto(lz, ar, where=zr)
+            np.maximum(lz[..., 0], np.where(c_zero[rows], 0, -1), out=lz[..., 0])
+            np.maximum.accumulate(lz, axis=-1, out=lz)
+            Z = np.greater_equal(lz, off[..., None, :], out=zr)
+            if lead:
+                np.copyto(W, -np.inf, where=Z)
+            else:
+                Wr = W[rows]
+                np.copyto(Wr, -np.inf, where=Z)
+                W[rows] = Wr
+            z_last[rows] = Z[..., -1]
         mx = W.max(axis=-2)
-        dead = ~np.isfinite(mx)
-        if np.any(dead):
+        if not mx.min() > -np.inf:
             names = self._inputs(self._output)
-            pos = [tuple(int(i) for i in p[:-1]) + (int(p[-1]) + c0,) for p in np.argwhere(dead)]
+            pos = [tuple(int(i) for i in p[:-1]) + (int(p[-1]) + c0,) for p in np.argwhere(np.isneginf(mx))]
             raise TotalConflictError(
                 f"Fusion.run: total conflict (K = 1) between {', '.join(names)} at (*lead, t) = "
                 f"{', '.join(map(str, pos[:10]))}{' ...' if len(pos) > 10 else ''}: Dempster's "
                 "rule is undefined there.", positions=pos, sources=names)
         W -= mx[..., None, :]
-        Qt = np.empty(lead + (size, C))
-        Qt[..., 0, :] = 0.0
-        np.exp(W, out=Qt[..., 1:, :])
+        new_log = np.where(z_last, 0.0, W[..., -1])
+        Q = np.exp(W, out=W)  # ∝ the fused commonalities, largest 1
+        tmp = ws.get("tmp", lead + (k, C))
         if size == 4:  # binary frame: Möbius and normalisation row by row, contiguous
-            q1, q2, q3 = Qt[..., 1, :], Qt[..., 2, :], Qt[..., 3, :]
-            m1 = np.maximum(q1 - q3, 0.0)
-            m2 = np.maximum(q2 - q3, 0.0)
-            inv = 1.0 / (m1 + m2 + q3)
+            q1, q2, q3 = Q[..., 0, :], Q[..., 1, :], Q[..., 2, :]
+            m1 = np.subtract(q1, q3, out=tmp[..., 0, :])
+            np.maximum(m1, 0.0, out=m1)
+            m2 = np.subtract(q2, q3, out=tmp[..., 1, :])
+            np.maximum(m2, 0.0, out=m2)
+            inv = np.add(m1, m2, out=tmp[..., 2, :])
+            inv += q3
+            np.divide(1.0, inv, out=inv)
             fused[..., 0] = 0.0
             np.multiply(m1, inv, out=fused[..., 1])
             np.multiply(m2, inv, out=fused[..., 2])
             np.multiply(q3, inv, out=fused[..., 3])
         else:
-            m = _from_commonality(np.moveaxis(Qt, -2, -1))  # back to (*lead, C, 2**n)
+            Qf = np.zeros(lead + (C, size))
+            Qf[..., 1:] = np.swapaxes(Q, -1, -2)
+            m = _from_commonality(Qf)
             m[..., 0] = 0.0
             np.maximum(m, 0.0, out=m)
-            np.divide(m, m.sum(axis=-1, keepdims=True), out=fused)
-        prev[..., 0, :] = c_prev
-        prev[..., 1:, :] = fused[..., :-1, :]
-        if reset.any():
-            prev[reset] = _vacuous_values((), size)  # our own array: mask in place
-        q_raw *= _commonality_t(prev)
-        K = np.clip(1.0 - np.einsum("...ac,a->...c", q_raw, _nonempty_signs(size)), 0.0, 1.0)
-        last = W[..., :, -1]
-        new_carry = (np.where(z_last, 0.0, last), z_last, fused[..., -1, :].copy())
-        return fused, K, new_carry
+            inv = 1.0 / m.sum(axis=-1)
+            np.multiply(m, inv[..., None], out=fused)
+        if conflict is not None:
+            # q of fused_{t-1} (1 where the recursion is dropped) times the others': K = 1 - Σ ± products
+            P = ws.get("P", lead + (k, C))
+            P[..., 0] = _commonality(c_prev)[..., 1:]
+            np.multiply(Q[..., :-1], inv[..., None, :-1], out=P[..., 1:])
+            np.copyto(P, 1.0, where=reset[..., None, :])
+            P *= qo
+            if size == 4:
+                s = np.add(P[..., 0, :], P[..., 1, :], out=tmp[..., 0, :])
+                s -= P[..., 2, :]
+            else:
+                s = np.einsum("...ac,a->...c", P, _nonempty_signs(size)[1:])
+            np.subtract(1.0, s, out=conflict)
+            np.clip(conflict, 0.0, 1.0, out=conflict)
+        return new_log, z_last, fused[..., -1, :].copy()
+
+    def _others_q(self, arrays: list[np.ndarray], lead: tuple[int, ...], C: int, ws: _Workspace) -> np.ndarray:
+        """Product of the commonalities of ``arrays`` ``(*lead, C, 2**n)`` for ``A ≠ ∅``, subset-major ``(*lead, 2**n - 1, C)``."""
+        size = self.frame.size
+        q = ws.get("qo", lead + (size - 1, C))
+        if not arrays:
+            q[...] = 1.0
+        elif size != 4:
+            full = _commonality(arrays[0])
+            for a in arrays[1:]:
+                full *= _commonality(a)
+            q[...] = np.swapaxes(full[..., 1:], -1, -2)
+        else:
+            # row-major products (one BLAS call per input, its 0/1 matrix adds exactly), one transpose
+            qr, tmp = ws.get("qr", lead + (C, 3)), ws.get("qtmp", lead + (C, 3))
+            np.matmul(arrays[0], _BIN_Q, out=qr)
+            for v in arrays[1:]:
+                np.matmul(v, _BIN_Q, out=tmp)
+                qr *= tmp
+            q[...] = np.swapaxes(qr, -1, -2)
+        return q
 
     def _run_loop(self, vals: dict[str, np.ndarray], own: dict[str, np.ndarray], mask: np.ndarray,
                   L: np.ndarray | None, offset: int, lead: tuple[int, ...], T: int,
