@@ -43,6 +43,7 @@ import json
 import math
 import os
 import tempfile
+import threading
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -61,9 +62,11 @@ __all__ = ["Fusion", "Trace", "FrameResult"]
 
 _DECISIONS = ("pignistic", "belief", "plausibility")
 #: Batch runs combine in time blocks of about this many frames x lead positions.
-_BLOCK = 8192
+_BLOCK = 16384
 #: Largest frame for which a discounted recursion runs as a matrix scan (else a loop over time).
 _SCAN_MAX_N = 4
+#: Scratch space a thread keeps between batch runs (bytes); more is freed after the run.
+_WS_KEEP = 8 << 20
 _FORMAT = "earlyturn-trace/1"
 
 
@@ -192,10 +195,29 @@ def _dempster_from_q(q: np.ndarray, names: Sequence[str], where: str,
 
 
 class _Workspace:
-    """Scratch arrays reused from one time block to the next (contiguous views of flat buffers)."""
+    """Scratch arrays reused from one time block to the next (contiguous views of flat buffers).
+
+    :meth:`for_thread` keeps one per thread across runs while it stays under
+    :data:`_WS_KEEP` bytes, so a run does not fault in fresh pages for its
+    temporaries.
+    """
+
+    _local = threading.local()
 
     def __init__(self) -> None:
         self._bufs: dict[str, np.ndarray] = {}
+
+    @classmethod
+    def for_thread(cls) -> _Workspace:
+        ws = getattr(cls._local, "ws", None)
+        if ws is None:
+            ws = cls._local.ws = cls()
+        return ws
+
+    def release_if_large(self) -> None:
+        """Forget the buffers when they hold more than :data:`_WS_KEEP` bytes (large frames)."""
+        if sum(b.nbytes for b in self._bufs.values()) > _WS_KEEP:
+            self._bufs.clear()
 
     def get(self, name: str, shape: tuple[int, ...], dtype: Any = np.float64) -> np.ndarray:
         n = math.prod(shape)
@@ -1138,15 +1160,18 @@ class Fusion:
         fused = np.empty(shape + (size,))
         conflict = np.empty(shape)
         carry = self._initial_carry(lead, initial)
-        ws = _Workspace()
-        for c0 in range(0, T, block):
-            c1 = min(T, c0 + block)
-            sl = {k: v[..., c0:c1, :] for k, v in vals.items()}
-            for node in self._order:
-                if node not in downstream:
-                    sl[node] = self._combine(node, sl, "Fusion.run", c0)[0]
-            carry = self._fast_block([sl[k] for k in keys], mask[..., c0:c1, j], carry, c0,
-                                     fused[..., c0:c1, :], conflict[..., c0:c1] if single else None, ws)
+        ws = _Workspace.for_thread()
+        try:
+            for c0 in range(0, T, block):
+                c1 = min(T, c0 + block)
+                sl = {k: v[..., c0:c1, :] for k, v in vals.items()}
+                for node in self._order:
+                    if node not in downstream:
+                        sl[node] = self._combine(node, sl, "Fusion.run", c0)[0]
+                carry = self._fast_block([sl[k] for k in keys], mask[..., c0:c1, j], carry, c0,
+                                         fused[..., c0:c1, :], conflict[..., c0:c1] if single else None, ws)
+        finally:
+            ws.release_if_large()
         init = None if initial is None else np.asarray(initial.values)
         ready = {s: _wrap(self.frame, own[s]) for s in self._names if s != r}
         sources = _Sources(self.frame, ready, self._names, (r, fused, mask[..., j], init))
