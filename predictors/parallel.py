@@ -22,6 +22,8 @@ only when asked for. This module knows nothing of models or metrics.
 
 from __future__ import annotations
 
+import warnings
+
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -145,10 +147,17 @@ def _run_joblib(fn: Callable[..., Any], items: list[Any], n_jobs: int | None,
 
     parallel = Parallel(n_jobs=n_jobs, prefer=prefer, return_as="generator")
     out = []
-    for i, result in enumerate(parallel(delayed(_call)(fn, has_shared, shared, item) for item in items)):
-        out.append(result)
-        if callback:
-            callback(i + 1, total)
+    with warnings.catch_warnings():
+        # loky replaces a worker whose memory grew by more than 300 MB since its
+        # first task (torch training does that) and warns; the task is not lost
+        # and results are unchanged, so the warning would only alarm users.
+        warnings.filterwarnings("ignore", message="A worker stopped while some jobs were given",
+                                category=UserWarning)
+        for i, result in enumerate(parallel(delayed(_call)(fn, has_shared, shared, item)
+                                            for item in items)):
+            out.append(result)
+            if callback:
+                callback(i + 1, total)
     return out
 
 
