@@ -219,17 +219,20 @@ class _Workspace:
         if sum(b.nbytes for b in self._bufs.values()) > _WS_KEEP:
             self._bufs.clear()
 
+    def arange(self, C: int) -> np.ndarray:
+        """``1, 2, ..., C`` (read-only)."""
+        a = self._bufs.get("arange")
+        if a is None or a.size < C:
+            a = self._bufs["arange"] = np.arange(1, max(C, 1024) + 1)
+            a.flags.writeable = False
+        return a[:C]
+
     def get(self, name: str, shape: tuple[int, ...], dtype: Any = np.float64) -> np.ndarray:
         n = math.prod(shape)
         buf = self._bufs.get(name)
         if buf is None or buf.size < n or buf.dtype != dtype:
             buf = self._bufs[name] = np.empty(n, dtype=dtype)
         return buf[:n].reshape(shape)
-
-
-#: ``m @ _BIN_Q`` = [q({a}), q({b}), q(Ω)] of binary masses [m(∅), m({a}), m({b}), m(Ω)] (sums of two, exact).
-_BIN_Q = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 1]], dtype=np.float64)
-_BIN_Q.flags.writeable = False
 
 
 # ---------------------------------------------------------------------------
@@ -1088,13 +1091,15 @@ class Fusion:
         own: dict[str, np.ndarray] = {}
         vals: dict[str, np.ndarray] = {}
         state = FusionState(t=None, lengths=L, previous=None, offset=int(offset), batch_shape=shape)
+        columns = np.moveaxis(mask, -1, 0).copy()  # each source's mask contiguous, (*lead, T)
         for j, s in enumerate(self.sources):
             if s.name in self._recursive:
                 continue
-            m = s.evaluate(arrays.get(s.name), mask=mask[..., j], state=state)
+            mj = columns[j]
+            m = s.evaluate(arrays.get(s.name), mask=mj, state=state)
             v = self._check_mass(s, m, shape, "evaluate()")
-            mj = mask[..., j]
-            if mj.any() and not np.all(v[..., -1][mj] == 1.0):
+            # read only the dropped frames' m(Ω), not the whole array again
+            if not np.all(v[np.nonzero(mj) + (-1,)] == 1.0):
                 v = mask_values(v, mj)  # the source ignored its mask: dropped frames are vacuous anyway
             own[s.name] = v
             vals[f"discount:{s.name}"] = self._discounted(s.name, v)
@@ -1243,7 +1248,7 @@ class Fusion:
             np.copyto(lg, 0.0, where=zero)
         np.cumsum(H, axis=-1, out=H)
         # column where each frame's window begins: s + 1 for a window starting at s, 0 before the block
-        ar = np.arange(1, C + 1)
+        ar = ws.arange(C)
         off = np.where(reset, ar, 0)
         np.maximum.accumulate(off, axis=-1, out=off)
         W = ws.get("W", lead + (k, C))
@@ -1306,17 +1311,23 @@ class Fusion:
             inv = 1.0 / m.sum(axis=-1)
             np.multiply(m, inv[..., None], out=fused)
         if conflict is not None:
-            # q of fused_{t-1} (1 where the recursion is dropped) times the others': K = 1 - Σ ± products
-            P = ws.get("P", lead + (k, C))
-            P[..., 0] = _commonality(c_prev)[..., 1:]
-            np.multiply(Q[..., :-1], inv[..., None, :-1], out=P[..., 1:])
-            np.copyto(P, 1.0, where=reset[..., None, :])
-            P *= qo
+            # K = 1 - Σ_{A≠∅} ±q_prev(A) q_others(A), with q_prev = Q_{t-1} / s_{t-1} (1 where the
+            # recursion is dropped): the signed sum over Q_{t-1} q_others, scaled once per frame
+            signs = _nonempty_signs(size)[1:]
+            s = ws.get("s", lead + (C,))
+            R = ws.get("P", lead + (k, C))
+            np.multiply(Q[..., :-1], qo[..., 1:], out=R[..., 1:])
+            R[..., 0] = _commonality(c_prev)[..., 1:] * qo[..., 0]
             if size == 4:
-                s = np.add(P[..., 0, :], P[..., 1, :], out=tmp[..., 0, :])
-                s -= P[..., 2, :]
+                np.add(R[..., 0, :], R[..., 1, :], out=s)
+                s -= R[..., 2, :]
+                alone = np.add(qo[..., 0, :], qo[..., 1, :], out=tmp[..., 0, :])
+                alone -= qo[..., 2, :]
             else:
-                s = np.einsum("...ac,a->...c", P, _nonempty_signs(size)[1:])
+                np.einsum("...ac,a->...c", R, signs, out=s)
+                alone = np.einsum("...ac,a->...c", qo, signs)
+            s[..., 1:] *= inv[..., :-1]
+            np.copyto(s, alone, where=reset)
             np.subtract(1.0, s, out=conflict)
             np.clip(conflict, 0.0, 1.0, out=conflict)
         return new_log, z_last, fused[..., -1, :].copy()
@@ -1333,13 +1344,16 @@ class Fusion:
                 full *= _commonality(a)
             q[...] = np.swapaxes(full[..., 1:], -1, -2)
         else:
-            # row-major products (one BLAS call per input, its 0/1 matrix adds exactly), one transpose
-            qr, tmp = ws.get("qr", lead + (C, 3)), ws.get("qtmp", lead + (C, 3))
-            np.matmul(arrays[0], _BIN_Q, out=qr)
+            # closed form, column by column: q({a}) = m({a}) + m(Ω), q({b}) = m({b}) + m(Ω), q(Ω) = m(Ω)
+            v = arrays[0]
+            np.add(v[..., 1], v[..., 3], out=q[..., 0, :])
+            np.add(v[..., 2], v[..., 3], out=q[..., 1, :])
+            q[..., 2, :] = v[..., 3]
+            row = ws.get("qrow", lead + (C,))
             for v in arrays[1:]:
-                np.matmul(v, _BIN_Q, out=tmp)
-                qr *= tmp
-            q[...] = np.swapaxes(qr, -1, -2)
+                q[..., 0, :] *= np.add(v[..., 1], v[..., 3], out=row)
+                q[..., 1, :] *= np.add(v[..., 2], v[..., 3], out=row)
+                q[..., 2, :] *= v[..., 3]
         return q
 
     def _run_loop(self, vals: dict[str, np.ndarray], own: dict[str, np.ndarray], mask: np.ndarray,
