@@ -1236,13 +1236,12 @@ class Fusion:
         H[..., 1] = c_log
         lg = H[..., 2:]
         zero = np.less_equal(qo, 0.0, out=ws.get("zero", qo.shape, bool))
-        with np.errstate(divide="ignore"):
-            np.log(qo, out=lg)
         # per frame, a common factor does not change Dempster's result: dividing by the largest q
-        # keeps the cumulative sums, and so the rounding of their differences, small
-        top = lg.max(axis=-2)
-        np.maximum(top, -np.finfo(float).max, out=top)  # every q zero: the window is zero anyway
-        lg -= top[..., None, :]
+        # keeps the cumulative sums, and so the rounding of their differences, small (where every
+        # q is zero, -inf - -inf is NaN, and every entry is then replaced by 0 below)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            np.log(qo, out=lg)
+            lg -= lg.max(axis=-2)[..., None, :]
         any_zero = bool(zero.any())
         if any_zero:
             np.copyto(lg, 0.0, where=zero)
@@ -1262,7 +1261,11 @@ class Fusion:
             # 1 + the last frame with q(A) = 0 (0: carried from the block before, -1: none); the
             # window of frame t holds a zero iff that is >= its first column. On one recording,
             # only the subsets that have a zero.
-            rows = np.flatnonzero(zero.any(axis=-1) | c_zero) if not lead else slice(None)
+            rows: Any = slice(None)
+            if not lead:
+                rows = np.flatnonzero(zero.any(axis=-1) | c_zero)
+                if rows.size == rows[-1] - rows[0] + 1:  # consecutive: views, not copies
+                    rows = slice(int(rows[0]), int(rows[-1]) + 1)
             lz = ws.get("lz", lead + (k, C), np.intp)[rows]
             lz[...] = -1
             zr = zero[rows]
@@ -1270,8 +1273,8 @@ class Fusion:
             np.maximum(lz[..., 0], np.where(c_zero[rows], 0, -1), out=lz[..., 0])
             np.maximum.accumulate(lz, axis=-1, out=lz)
             Z = np.greater_equal(lz, off[..., None, :], out=zr)
-            if lead:
-                np.copyto(W, -np.inf, where=Z)
+            if isinstance(rows, slice):
+                np.copyto(W[rows], -np.inf, where=Z)
             else:
                 Wr = W[rows]
                 np.copyto(Wr, -np.inf, where=Z)
