@@ -334,6 +334,8 @@ class Trace:
         that frame, in [0, 1] (0 when every source is dropped).
     sources : mapping of str to Mass
         Each source's own mass, batch ``(*lead, T)``, vacuous where dropped.
+        (:meth:`Fusion.run` passes a mapping that builds the undiscounted
+        recursion's mass, the fused mass one frame back, when it is first read.)
     present : ndarray of bool, ``(*lead, T, n_sources)``
         False where the source was dropped (by dropout or padding).
     decision : ndarray of int, ``(*lead, T)``, or None
