@@ -337,7 +337,8 @@ class Trace:
         (:meth:`Fusion.run` passes a mapping that builds the undiscounted
         recursion's mass, the fused mass one frame back, when it is first read.)
     present : ndarray of bool, ``(*lead, T, n_sources)``
-        False where the source was dropped (by dropout or padding).
+        False where the source was dropped (by dropout or padding). (A trace
+        from :meth:`Fusion.run` negates its dropout mask when first read.)
     decision : ndarray of int, ``(*lead, T)``, or None
         Index (into ``frame``) of the hypothesis chosen from the fused mass by
         ``decision_method``; -1 where the fused mass is vacuous. None: derived
@@ -368,11 +369,27 @@ class Trace:
         self.fused = fused
         self.conflict = np.asarray(conflict, dtype=float)
         self.sources = sources if isinstance(sources, _Sources) else dict(sources)
-        self.present = np.asarray(present, dtype=bool)
+        # None: the negation of ``_dropped`` (set by Fusion.run), computed on first access
+        self._present = None if present is None else np.asarray(present, dtype=bool)
+        self._dropped: np.ndarray | None = None
         self._decision = None if decision is None else np.asarray(decision, dtype=np.int64)
         self.conflict_threshold = float(conflict_threshold)
         self.decision_method = decision_method
         self.lengths = None if lengths is None else np.asarray(lengths)
+
+    @property
+    def present(self) -> np.ndarray:
+        """Bool ``(*lead, T, n_sources)``: False where the source was dropped (by dropout or padding)."""
+        if self._present is None:
+            self._present = ~self._dropped
+        return self._present
+
+    @classmethod
+    def _of_run(cls, dropped: np.ndarray, *args: Any) -> Trace:
+        """A trace whose ``present`` is ``~dropped``, computed when first read."""
+        trace = cls(*args)
+        trace._dropped = dropped
+        return trace
 
     @property
     def decision(self) -> np.ndarray:
@@ -1141,8 +1158,8 @@ class Fusion:
             sources = {s: _wrap(self.frame, own[s]) for s in names}
         else:
             fused, conflict, sources = self._run_fast(vals, own, mask, lead, T, initial, downstream)
-        return Trace(self.frame, names, _wrap(self.frame, fused), conflict, sources, ~mask, None,
-                     self.conflict_threshold, self.decision, L)
+        return Trace._of_run(mask, self.frame, names, _wrap(self.frame, fused), conflict, sources, None, None,
+                             self.conflict_threshold, self.decision, L)
 
     def _run_fast(self, vals: dict[str, np.ndarray], own: dict[str, np.ndarray], mask: np.ndarray,
                   lead: tuple[int, ...], T: int, initial: Mass | None, downstream: set[str]
