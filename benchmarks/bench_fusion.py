@@ -111,12 +111,10 @@ def main() -> None:
     masses = [trace.sources[s].discount(1.0) for s in trace.source_names]
     state = FusionState(batch_shape=(T,))
 
-    columns = np.ascontiguousarray(mask.T)
-
     def sources_only() -> list[ev.Mass]:
-        # the sources' own batch work, as the fusion calls them (a contiguous mask column each) and
-        # keeps their masses (in the trace), so that they too are written to fresh memory
-        return [s.evaluate(None, mask=columns[j], state=state) for j, s in enumerate(fusion.sources[:-1])]
+        # the sources' own batch work, as the fusion calls them; it keeps their masses (in the
+        # trace), so they are kept here too (and so written to fresh memory, as in the fusion)
+        return [s.evaluate(None, mask=mask[:, j], state=state) for j, s in enumerate(fusion.sources[:-1])]
 
     t_fusion, t_combine, t_conflict, t_src = paired(
         [lambda: fusion.run({}, dropout=mask, n_frames=T), lambda: ev.combine(masses),

@@ -1110,7 +1110,7 @@ class Fusion:
         own: dict[str, np.ndarray] = {}
         vals: dict[str, np.ndarray] = {}
         state = FusionState(t=None, lengths=L, previous=None, offset=int(offset), batch_shape=shape)
-        columns = np.moveaxis(mask, -1, 0).copy()  # each source's mask contiguous, (*lead, T)
+        columns = np.moveaxis(mask, -1, 0)  # columns[j]: source j's mask, (*lead, T)
         for j, s in enumerate(self.sources):
             if s.name in self._recursive:
                 continue
