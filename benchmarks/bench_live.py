@@ -43,6 +43,7 @@ os.environ["LSLAPICFG"] = str(CFG)  # before any pylsl import, here and in the c
 import argparse  # noqa: E402
 import multiprocessing as mp  # noqa: E402
 import platform  # noqa: E402
+import resource  # noqa: E402
 import shutil  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
@@ -130,15 +131,21 @@ def main() -> None:
                 return out
 
             eng.poll = timed_poll
+            ru0, w0 = resource.getrusage(resource.RUSAGE_SELF), time.perf_counter()
             summary = session.run(duration=args.duration)
+            ru1, w1 = resource.getrusage(resource.RUSAGE_SELF), time.perf_counter()
         child.join(args.duration + 60.0)
+        ruc = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpu = {"engine": (ru1.ru_utime + ru1.ru_stime - ru0.ru_utime - ru0.ru_stime) / (w1 - w0),
+               "engine_invol": ru1.ru_nivcsw - ru0.ru_nivcsw,
+               "sim": (ruc.ru_utime + ruc.ru_stime) / (w1 - w0)}
         log = np.load(log_path)
-        _report(args, summary, eng, log, compute)
+        _report(args, summary, eng, log, compute, cpu)
     finally:
         shutil.rmtree(work, ignore_errors=True)
 
 
-def _report(args: argparse.Namespace, summary, eng, log, compute) -> None:
+def _report(args: argparse.Namespace, summary, eng, log, compute, cpu) -> None:
     from earlyturn.data.channels import STREAMS
 
     names = [str(n) for n in log["streams"]]
@@ -195,6 +202,10 @@ def _report(args: argparse.Namespace, summary, eng, log, compute) -> None:
         print(f"| engine work for one frame (framing, features, LSTMs, fusion) | {m:.2f} | "
               f"{p:.2f} | {mx:.2f} |")
     load = os.getloadavg()
+    print()
+    print(f"CPU use during the session (share of one core): engine process (loop, pylsl "
+          f"threads) {cpu['engine'] * 100:.0f} %, {cpu['engine_invol']} involuntary context "
+          f"switches; simulator process {cpu['sim'] * 100:.0f} % (including its start-up)")
     print()
     print(f"load average during the run (1/5/15 min, 2 cores shared with other work): "
           f"{load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f}")

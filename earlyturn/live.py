@@ -107,6 +107,9 @@ LOOPBACK_CONFIG: Path = Path(__file__).with_name("lsl_api.cfg")
 #: Default name of the belief outlet.
 OUTPUT_NAME: str = "earlyturn-belief"
 
+#: Most samples taken from one inlet per pull (more wait for the next pass of the loop).
+_PULL_MAX: int = 1024
+
 #: Header key (``desc/earlyturn``) where the stream simulator announces its session.
 SIM_DESC: str = "earlyturn"
 
@@ -775,7 +778,7 @@ class LiveSummary:
 
 class _Inlet:
     __slots__ = ("selector", "inlet", "cols", "offset", "connected", "resolver", "next_try",
-                 "ts", "vals", "source_id", "hostname")
+                 "ts", "vals", "source_id", "hostname", "buf")
 
     def __init__(self, selector: StreamSelector) -> None:
         self.selector = selector
@@ -789,6 +792,7 @@ class _Inlet:
         self.vals: list[np.ndarray] = []
         self.source_id = ""
         self.hostname = ""
+        self.buf: np.ndarray | None = None   # preallocated pull buffer (numeric streams)
 
 
 class LiveSession:
@@ -857,6 +861,10 @@ class LiveSession:
         cols = select_channels(slot.selector, stream_labels(full), full.channel_count())
         slot.inlet, slot.cols = inlet, cols
         slot.source_id, slot.hostname = full.source_id(), full.hostname()
+        dtype = getattr(inlet, "np_dtype", None)
+        # numeric streams are pulled into one buffer per inlet, as an array (no lists)
+        slot.buf = (np.empty((_PULL_MAX, full.channel_count()), dtype=dtype)
+                    if dtype is not None else None)
         inlet.open_stream(timeout=2.0)
         self._connections.append((self._now(), name, "resolved"))
         self._sim = self._sim or self._sim_header(full)
@@ -1056,13 +1064,21 @@ class LiveSession:
         return self._t0_local + (t - self._t0_local) / self._speed
 
     def _pull(self, slot: _Inlet) -> tuple[np.ndarray | None, np.ndarray | None]:
+        # The samples come back as a view of ``slot.buf``, valid until the next pull of this
+        # inlet; the caller copies what it keeps (``data[:, cols]``).
         try:
-            data, ts = slot.inlet.pull_chunk(timeout=0.0, max_samples=4096)
+            if slot.buf is not None:
+                data, ts = slot.inlet.pull_chunk(timeout=0.0, max_samples=_PULL_MAX,
+                                                 dest_obj=slot.buf, as_numpy=True)
+            else:
+                data, ts = slot.inlet.pull_chunk(timeout=0.0, max_samples=_PULL_MAX)
         except Exception as exc:  # liblsl raises LostError etc. when recover=False only
             self._connections.append((self._now(), slot.selector.stream, f"error: {exc}"))
             return None, None
-        if not ts:
+        if len(ts) == 0:
             return None, None
+        if slot.buf is not None:
+            return data, np.asarray(ts, dtype=np.float64)
         return np.asarray(data, dtype=np.float64).reshape(len(ts), -1), \
             np.asarray(ts, dtype=np.float64)
 

@@ -93,11 +93,18 @@ class FrameChunk:
 
 
 class _StreamState:
-    __slots__ = ("spec", "cols", "ts", "vals", "held_t", "held_v", "late")
+    __slots__ = ("spec", "cols", "ts", "vals", "held_t", "held_v", "late", "groups", "slow")
 
     def __init__(self, spec: StreamSpec, cols: np.ndarray) -> None:
         self.spec = spec
         self.cols = cols
+        # per aggregation rule, precomputed once: (rule, columns in the stream, output columns)
+        kinds = np.array(spec.kinds)
+        self.groups: list[tuple[str, np.ndarray, np.ndarray]] = []
+        for kind in dict.fromkeys(spec.kinds):
+            cj = np.flatnonzero(kinds == kind)
+            self.groups.append((AGGREGATION[kind], cj, cols[cj]))
+        self.slow = "slow" in spec.kinds
         self.ts: list[np.ndarray] = []
         self.vals: list[np.ndarray] = []
         self.held_t = -np.inf
@@ -229,58 +236,72 @@ class FrameAligner:
                           dropout, partial)
 
     def _aggregate(self, st: _StreamState, k0: int, k1: int, out: np.ndarray) -> None:
-        if st.ts:
+        # Column groups are aggregated at once; ``np.<ufunc>.at`` accumulates each column in
+        # sample order from 0 like ``np.bincount`` with weights, so the result is the same
+        # to the bit as the one-column-at-a-time form.
+        if len(st.ts) == 1:
+            ts, vals = st.ts[0], st.vals[0]
+        elif st.ts:
             ts = np.concatenate(st.ts)
             vals = np.concatenate(st.vals)
         else:
             ts, vals = np.zeros(0), np.zeros((0, st.spec.channel_count))
         fr = self._frame_of(ts)
         late = fr < k0
-        # samples before frame 0 are not late, just before the recording
-        st.late += int((late & (fr >= 0)).sum())
-        if late.any() and "slow" in st.spec.kinds:
-            # a sample too late for its own frame still updates the held value
-            i = int(np.argmax(np.where(late, ts, -np.inf)))
-            if ts[i] > st.held_t:
-                st.held_t = float(ts[i])
-                st.held_v = vals[i].astype(np.float64).copy()
+        if late.any():
+            # samples before frame 0 are not late, just before the recording
+            st.late += int((late & (fr >= 0)).sum())
+            if st.slow:
+                # a sample too late for its own frame still updates the held value
+                i = int(np.argmax(np.where(late, ts, -np.inf)))
+                if ts[i] > st.held_t:
+                    st.held_t = float(ts[i])
+                    st.held_v = vals[i].astype(np.float64).copy()
         keep = fr >= k1
-        st.ts, st.vals = ([ts[keep]], [vals[keep]]) if keep.any() else ([], [])
-        now = (~late) & (~keep)
-        ts, vals, fr = ts[now], vals[now], fr[now] - k0
+        if keep.any():
+            st.ts, st.vals = [ts[keep]], [vals[keep]]
+            now = (~late) & (~keep)
+            ts, vals, fr = ts[now], vals[now], fr[now] - k0
+        else:
+            st.ts, st.vals = [], []
+            if late.any():
+                now = ~late
+                ts, vals, fr = ts[now], vals[now], fr[now] - k0
+            else:
+                fr = fr - k0
         k = k1 - k0
         if k == 0:
             return
         count = np.bincount(fr, minlength=k).astype(np.float64)
-        has = count > 0
-        kinds = np.array(st.spec.kinds)
-        for kind in dict.fromkeys(st.spec.kinds):
-            rule = AGGREGATION[kind]
-            cj = np.flatnonzero(kinds == kind)
-            cols = st.cols[cj]
-            if rule == "last":
-                self._hold(st, ts, vals, fr, k, k0, cj, cols, out)
-                continue
-            for j, c in zip(cj, cols):
-                x = vals[:, j]
+        has = (count > 0)[:, None]
+        count = count[:, None]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            for rule, cj, cols in st.groups:
+                if rule == "last":
+                    self._hold(st, ts, vals, fr, k, k0, cj, cols, out)
+                    continue
+                x = vals[:, cj]
                 if rule == "mean":
-                    r = np.bincount(fr, weights=x, minlength=k)
-                    with np.errstate(invalid="ignore", divide="ignore"):
-                        r = r / count
+                    r = np.zeros((k, len(cj)))
+                    np.add.at(r, fr, x)
+                    r = r / count
                 elif rule == "rms":
-                    r = np.bincount(fr, weights=x * x, minlength=k)
-                    with np.errstate(invalid="ignore", divide="ignore"):
-                        r = np.sqrt(r / count)
+                    r = np.zeros((k, len(cj)))
+                    np.add.at(r, fr, x * x)
+                    r = np.sqrt(r / count)
                 elif rule == "circmean":
                     rad = np.deg2rad(x)
-                    r = np.rad2deg(np.arctan2(np.bincount(fr, np.sin(rad), minlength=k),
-                                              np.bincount(fr, np.cos(rad), minlength=k)))
+                    rs = np.zeros((k, len(cj)))
+                    rc = np.zeros((k, len(cj)))
+                    np.add.at(rs, fr, np.sin(rad))
+                    np.add.at(rc, fr, np.cos(rad))
+                    r = np.rad2deg(np.arctan2(rs, rc))
                 elif rule == "max":
-                    r = np.full(k, -np.inf)
+                    r = np.full((k, len(cj)), -np.inf)
                     np.maximum.at(r, fr, x)
                 else:  # pragma: no cover - AGGREGATION and this switch are kept together
                     raise RuntimeError(f"FrameAligner: no rule {rule!r}")
-                out[:, c] = np.where(has, r, np.nan)
+                out[:, cols] = np.where(has, r, np.nan)
 
     def _hold(self, st: _StreamState, ts: np.ndarray, vals: np.ndarray, fr: np.ndarray,
               k: int, k0: int, cj: np.ndarray, cols: np.ndarray, out: np.ndarray) -> None:
