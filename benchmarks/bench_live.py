@@ -27,6 +27,7 @@ Dropped frames (missing indices: none by construction, counted anyway), frames
 emitted by the deadline, and late samples are reported. Run::
 
     .venv/bin/python benchmarks/bench_live.py [--duration 300] [--models DIR --recording X.xdf]
+    .venv/bin/python benchmarks/bench_live.py --stall-probe 30   # the machine's own stalls
 
 It prints a Markdown table (committed in ``benchmarks/results/live.md``).
 LSL stays on loopback (``tests/lsl_api.cfg``).
@@ -81,6 +82,31 @@ def _play(recording: str, suffix: str, duration: float, lead: float, out: str) -
     log.save(out)
 
 
+def _stall_probe(seconds: float, threshold: float = 0.005) -> None:
+    """Print how often a trivial loop (no allocation, no I/O) stops making progress.
+
+    The loop reads the wall clock and its thread's CPU clock; a gap over
+    ``threshold`` between two reads is a stall of the machine, not of our
+    code. Wall ~= CPU: the thread was charged for time it did not run (the
+    virtual CPU was held by the host); CPU ~= 0: it was preempted in the guest.
+    """
+    end = time.perf_counter() + seconds
+    last, last_c = time.perf_counter(), time.thread_time()
+    gaps = []
+    while last < end:
+        t, c = time.perf_counter(), time.thread_time()
+        if t - last > threshold:
+            gaps.append((t - last, c - last_c))
+        last, last_c = t, c
+    g = np.array(gaps).reshape(-1, 2) * 1e3
+    charged = g[:, 1] > 0.5 * g[:, 0]
+    print(f"stall probe, {seconds:g} s: {len(g)} gaps over {threshold * 1e3:g} ms "
+          f"({len(g) / seconds:.1f}/s), {int(charged.sum())} of them charged to the thread as "
+          f"CPU time; longest {g[:, 0].max() if len(g) else 0:.1f} ms; share of the time "
+          f"stalled {g[:, 0].sum() / (seconds * 1e3) * 100:.1f} %; gaps over 10 ms "
+          f"{int((g[:, 0] > 10).sum())}")
+
+
 def _stats(x: np.ndarray) -> tuple[float, float, float]:
     x = np.asarray(x) * 1e3
     return float(np.median(x)), float(np.percentile(x, 99)), float(np.max(x))
@@ -94,7 +120,12 @@ def main() -> None:
     ap.add_argument("--grace", type=float, default=0.05)
     ap.add_argument("--timeout", type=float, default=0.5)
     ap.add_argument("--seed", type=int, default=3)
+    ap.add_argument("--stall-probe", type=float, default=None, metavar="SECONDS",
+                    help="only run a trivial loop this long and report the machine's stalls")
     args = ap.parse_args()
+    if args.stall_probe is not None:
+        _stall_probe(args.stall_probe)
+        return
 
     from earlyturn.live import LiveConfig, LiveSession, unique_suffix
 
@@ -120,14 +151,14 @@ def main() -> None:
             if missing:
                 raise SystemExit(f"streams not found: {missing}")
             eng = session.start()
-            compute: list[tuple[float, int]] = []
+            compute: list[tuple[float, int, float]] = []
             poll = eng.poll
 
             def timed_poll(now, limit=None):  # the engine's own work, apart from scheduling
-                t = time.perf_counter()
+                t, c = time.perf_counter(), time.thread_time()
                 out = poll(now, limit)
                 if out:
-                    compute.append((time.perf_counter() - t, len(out)))
+                    compute.append((time.perf_counter() - t, len(out), time.thread_time() - c))
                 return out
 
             eng.poll = timed_poll
@@ -196,11 +227,16 @@ def _report(args: argparse.Namespace, summary, eng, log, compute, cpu) -> None:
     for label, x in rows:
         m, p, mx = _stats(x[np.isfinite(x)])
         print(f"| {label} | {m:.2f} | {p:.2f} | {mx:.2f} |")
-    one = np.array([c for c, k in compute if k == 1])
+    one = np.array([(w, c) for w, k, c in compute[skip:] if k == 1]).reshape(-1, 2)
     if one.size:
-        m, p, mx = _stats(one)
-        print(f"| engine work for one frame (framing, features, LSTMs, fusion) | {m:.2f} | "
-              f"{p:.2f} | {mx:.2f} |")
+        m, p, mx = _stats(one[:, 0])
+        print(f"| engine work for one frame (framing, features, LSTMs, fusion), wall clock | "
+              f"{m:.2f} | {p:.2f} | {mx:.2f} |")
+        m, p, mx = _stats(one[:, 1])
+        print(f"| the same, CPU time of the engine's thread | {m:.2f} | {p:.2f} | {mx:.2f} |")
+        m, p, mx = _stats(one[:, 0] - one[:, 1])
+        print(f"| the same, time off the CPU (wall - CPU: preempted) | {m:.2f} | {p:.2f} | "
+              f"{mx:.2f} |")
     load = os.getloadavg()
     print()
     print(f"CPU use during the session (share of one core): engine process (loop, pylsl "
