@@ -35,8 +35,13 @@ poll where
    clock has passed ``e_k + grace`` (emitted "by deadline", default grace
    50 ms, the one-frame budget).
 
-A holding stream is a connected stream with a frame rate of its own; the 2 Hz
-affective stream, which the aligner holds (``slow``), never holds a frame. A
+Every connected stream holds frames. A stream with a frame rate of its own
+holds frame ``k`` until it has delivered a sample stamped at or after ``e_k``.
+A slow stream (the 2 Hz affective one, whose last value the aligner holds)
+holds a frame only while its next sample is due inside it: it counts as
+complete up to ``last + 0.9/srate``, so frames go out by data between its
+samples, and the frame that its next sample falls in waits for that sample
+(up to ``grace``) instead of emitting without it and dropping it as late. A
 stream is *connected* while its last chunk arrived no longer than ``timeout``
 seconds ago (user-set, default 0.5 s). A sensor whose streams all stopped
 sending (stall, disconnect) thus delays frames by at most ``grace`` until the
@@ -475,11 +480,14 @@ class LiveFrame:
 
 
 class _Feed:
-    __slots__ = ("spec", "holds", "last_ts", "last_seen", "non_monotonic", "invalid", "samples")
+    __slots__ = ("spec", "lookahead", "last_ts", "last_seen", "non_monotonic", "invalid",
+                 "samples")
 
     def __init__(self, spec: StreamSpec) -> None:
         self.spec = spec
-        self.holds = "slow" not in spec.kinds
+        # how far past its last sample a stream's data is known complete: a slow stream's
+        # next sample is not due before 0.9 of its period (10 % margin for jitter)
+        self.lookahead = 0.9 / spec.srate if "slow" in spec.kinds else 0.0
         self.last_ts = -np.inf       # highest timestamp received
         self.last_seen = -np.inf     # session-clock time of the last chunk
         self.non_monotonic = 0
@@ -651,9 +659,9 @@ class LiveFusion:
         ended = self.aligner.ready_frames(now)
         if ended <= k0:
             return 0, 0
-        holding = [f for n, f in self._feeds.items() if f.holds and self.connected(n, now)]
+        holding = [f for n, f in self._feeds.items() if self.connected(n, now)]
         if holding:
-            mark = min(f.last_ts for f in holding)
+            mark = min(f.last_ts + f.lookahead for f in holding)
             by_data = self.aligner.ready_frames(mark)
         else:
             by_data = ended

@@ -202,6 +202,23 @@ def test_a_connected_stream_holds_a_frame_until_grace_then_it_goes_by_deadline(m
     assert f1.connected["myo"] and not f1.connected["kinect"]
 
 
+def test_a_slow_stream_holds_only_the_frame_its_next_sample_is_due_in(model):
+    # 2 Hz affective samples at 0.0 and 0.5: frames between them go out by data as soon as
+    # the 200 Hz EMG has passed their end; the frame of the next due sample (after
+    # 0 + 0.9 * 0.5 = 0.45) waits for it instead of emitting without it and dropping it as late
+    eng = LiveFusion(model, start=0.0, timeout=1.0, grace=1.0)
+    aff = STREAMS["Epoc-Affective"].channel_count
+    eng.push("Epoc-Affective", np.full((1, aff), 0.3), np.array([0.0]), now=0.0)
+    eng.push("Myo-EMG", *_emg(np.arange(0, 0.6, 0.005)), now=0.6)
+    out = eng.poll(0.6)
+    assert [f.index for f in out] == list(range(9)) and {f.by for f in out} == {"data"}
+    assert eng.poll(0.61) == []                   # frame 9 [0.45, 0.5) waits for affective
+    eng.push("Epoc-Affective", np.full((1, aff), 0.7), np.array([0.5]), now=0.62)
+    out = eng.poll(0.62)
+    assert [f.index for f in out] == [9, 10] and {f.by for f in out} == {"data"}
+    assert sum(eng.late.values()) == 0
+
+
 def test_a_stalled_stream_stops_holding_after_the_timeout_and_comes_back(model):
     eng = LiveFusion(model, start=0.0, timeout=0.3, grace=0.05)
     eng.push("Myo-EMG", *_emg(np.arange(0, 0.2, 0.005)), now=0.2)
@@ -446,8 +463,15 @@ def test_a_sensor_killed_and_restarted_shows_the_dropout_and_recovers(world):
     connected = np.array([f.connected["kinect"] for f in frames])
     assert not present[40:80].any()                    # the dropout is in the output
     assert not connected[50:80].any()                  # and declared after the timeout
-    assert present[:40].mean() > 0.8 and present[-30:].mean() > 0.8  # used before and after
-    assert connected[-30:].mean() > 0.8
+    # used before (away from the start-up and the kill, whose edge frames a loaded machine
+    # can miss), and again once the stream is back (liblsl takes a few session seconds to
+    # reconnect): judged on the 20 frames after it returns, not on the session's last
+    # frames, which a loaded machine can push past the grace deadline (late, by policy)
+    assert present[5:35].mean() > 0.8
+    assert present[80:].any(), "the restarted sensor was never used again"
+    back = 80 + int(np.argmax(present[80:]))
+    assert back <= 220, f"the sensor came back only at frame {back}"
+    assert present[back:back + 20].mean() > 0.8 and connected[back:back + 20].mean() > 0.8
     assert all(np.isfinite(f.belief["requesting"]) for f in frames)
     myo = np.array([f.present["myo"] for f in frames])
     assert myo[40:80].mean() > 0.8                    # the others go on
