@@ -478,21 +478,26 @@ def _run_strided(kernel: Callable[..., None], args: tuple, n_items: int, n_threa
             f.result()
 
 
+def _lengths(lengths: Any, n: int, l_max: int, owner: str, item: str) -> np.ndarray:
+    """Validated lengths of ``n`` padded sequences (all ``l_max`` when None)."""
+    if lengths is None:
+        return np.full(n, l_max, dtype=np.int64)
+    lens = np.asarray(lengths)
+    if lens.shape != (n,) or not np.issubdtype(lens.dtype, np.integer):
+        raise ValueError(f"The 'lengths' parameter of {owner} must be {n} integers, one per "
+                         f"{item}. Got {lens.dtype} array of shape {lens.shape} instead.")
+    if (lens < 1).any() or (lens > l_max).any():
+        raise ValueError(f"The 'lengths' parameter of {owner} must lie in 1..{l_max}. "
+                         f"Got values from {lens.min()} to {lens.max()} instead.")
+    return lens
+
+
 def _segments(segments: Any, lengths: Any, name: str, owner: str) -> list[np.ndarray]:
     """A list of finite ``(L_i, C)`` arrays from a list or a NaN-padded ``(N, L_max, C)`` array."""
     if isinstance(segments, np.ndarray) and segments.ndim == 3:
         arr = np.asarray(segments, dtype=np.float64)
         n, l_max = arr.shape[:2]
-        if lengths is None:
-            lens = np.full(n, l_max, dtype=np.int64)
-        else:
-            lens = np.asarray(lengths)
-            if lens.shape != (n,) or not np.issubdtype(lens.dtype, np.integer):
-                raise ValueError(f"The 'lengths' parameter of {owner} must be {n} integers, one per "
-                                 f"segment. Got {lens.dtype} array of shape {lens.shape} instead.")
-            if (lens < 1).any() or (lens > l_max).any():
-                raise ValueError(f"The 'lengths' parameter of {owner} must lie in 1..{l_max}. "
-                                 f"Got values from {lens.min()} to {lens.max()} instead.")
+        lens = _lengths(lengths, n, l_max, owner, "segment")
         seqs = [arr[i, : int(lens[i])] for i in range(n)]
         channels = arr.shape[2]
     else:
@@ -692,16 +697,7 @@ def prefix_distances_many(queries: Any, lengths: Any, templates: Any, *, open_en
         raise ValueError(f"The 'queries' parameter of {owner} must be a non-empty (N, L_max, C) "
                          f"array. Got shape {q.shape} instead.")
     n, l_max, channels = q.shape
-    if lengths is None:
-        lens = np.full(n, l_max, dtype=np.int64)
-    else:
-        lens = np.asarray(lengths)
-        if lens.shape != (n,) or not np.issubdtype(lens.dtype, np.integer):
-            raise ValueError(f"The 'lengths' parameter of {owner} must be {n} integers, one per "
-                             f"query. Got {lens.dtype} array of shape {lens.shape} instead.")
-        if (lens < 1).any() or (lens > l_max).any():
-            raise ValueError(f"The 'lengths' parameter of {owner} must lie in 1..{l_max}. "
-                             f"Got values from {lens.min()} to {lens.max()} instead.")
+    lens = _lengths(lengths, n, l_max, owner, "query")
     keep = np.arange(l_max)[None, :] < lens[:, None]
     if not np.isfinite(q[keep]).all():
         raise ValueError(f"The 'queries' parameter of {owner} must be finite within each query's "
