@@ -23,22 +23,11 @@ from context.recursion import TemporalRecursion
 from context.task_progress import TaskProgress
 from evidence.fusion import Fusion
 from evidence.sources import FunctionSource
+from test_fusion import NoFastRecursion  # the shared test double: the loop over time
 
 F2 = ev.Frame(["operating", "requesting"])
 F3 = ev.Frame(["idle", "operating", "requesting"])
 LEADS = [(), (3,), (2, 3)]
-
-
-class NoFastRecursion(TemporalRecursion):
-    """Hides ``passthrough`` and ``previous_reliability``: the fusion loops over time."""
-
-    @property
-    def passthrough(self) -> bool:
-        return False
-
-    @property
-    def previous_reliability(self):
-        return None
 
 
 def identity(values):
