@@ -49,6 +49,7 @@ from pathlib import Path
 import numpy as np
 
 from predictors import dtw
+from _machine import cpu_name  # benchmarks/ is on sys.path when a script runs
 
 THREADS = 2
 
@@ -189,14 +190,7 @@ def main() -> None:
 def write_table(path: Path, rows, cold: float, warm: float, args, n_seg: int, n_q: int,
                 n_pairs: int) -> None:
     ours = {w: s for w, impl, _, _, s in rows if impl == "predictors.dtw"}
-    cpu = platform.processor() or "unknown"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    cpu = cpu_name("unknown")
     import dtaidistance
     import numba
     import tslearn

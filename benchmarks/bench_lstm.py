@@ -40,6 +40,7 @@ import torch
 
 from evidence._frame import Frame
 from predictors.lstm import LSTMSource
+from _machine import cpu_name  # benchmarks/ is on sys.path when a script runs
 
 FRAME = Frame(["operating", "requesting"])
 RESULTS = Path(__file__).resolve().parent / "results" / "lstm.md"
@@ -223,14 +224,7 @@ def bench_segments(path: str, test_subject: str | None, threads: int, max_epochs
 
 
 def machine() -> str:
-    cpu = platform.processor() or "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    cpu = cpu_name("unknown CPU")
     return (f"{cpu}, {os.cpu_count()} logical cores (shared with other jobs: noisy), "
             f"Python {platform.python_version()}, torch {torch.__version__}, numpy {np.__version__}")
 
