@@ -44,7 +44,7 @@ from typing import Any
 
 import numpy as np
 
-from evidence import _fmt
+from evidence import _fmt, _jit
 from evidence._mass import Mass, _check_total, _common_frame, _snap, normalize_values
 from evidence.exceptions import DogmaticSourceError, InvalidMassError
 
@@ -122,10 +122,14 @@ BINARY_BLOCK = 16384
 def _binary_blocked(arrays: Sequence[np.ndarray], normalized: bool) -> np.ndarray | None:
     """Conjunctive (or Dempster) combination on a binary frame, block by block.
 
-    Returns ``(out, s)`` with ``s`` the non-empty mass of each row (Dempster)
-    or None where blocking does not apply: unequal (broadcasting) shapes or
-    fewer than two blocks of rows. Dempster rows with ``s = 0`` are NaN.
+    Uses the compiled kernels of :mod:`evidence._jit` where they apply, else
+    numpy in cache-sized blocks. Returns the combined values (Dempster rows
+    with a zero non-empty mass are NaN), or None where neither applies:
+    unequal (broadcasting) shapes, or too few rows to be worth blocking.
     """
+    compiled = _jit.binary_combine(arrays, normalized)
+    if compiled is not None:
+        return compiled[0]          # total conflict: NaN rows, as below
     shape = arrays[0].shape
     rows = math.prod(shape[:-1])
     block = BINARY_BLOCK
@@ -624,7 +628,8 @@ def _nonempty_sum(items: Sequence[Mass]) -> np.ndarray:
     arrays = [m.values for m in items]
     n = len(items[0].frame)
     if n == 2 and len(arrays) > 1:
-        return _binary_q(arrays) @ _BIN_S
+        s = _jit.binary_nonempty(arrays)
+        return _binary_q(arrays) @ _BIN_S if s is None else s
     return conjunctive_values(arrays)[..., 1:].sum(axis=-1)
 
 

@@ -51,7 +51,7 @@ from typing import Any
 import networkx as nx
 import numpy as np
 
-from evidence import _fmt
+from evidence import _fmt, _jit
 from evidence._frame import Frame
 from evidence._mass import Mass
 from evidence.dropout import dropout_mask
@@ -963,40 +963,15 @@ class Fusion:
         shape = mask.shape[:-1]
         T = shape[-1]
         size = self.frame.size
-        k = size - 1
-        o = np.ones(shape + (size,))
-        for key in keys:
-            o *= _commonality(vals[key])
-        o = o[..., 1:]
-        a = np.where(mask[..., j], 0.0, alpha)[..., None, None]
-        signs = _nonempty_signs(size)[1:]
-        # A_t[i, l] = o_t[i] (a_t δ_il + (1 - a_t) s_l)
-        P = o[..., :, None] * (a * np.eye(k) + (1.0 - a) * signs[None, :])
-        P /= np.abs(P).max(axis=(-2, -1), keepdims=True)
-        d = 1
-        while d < T:
-            nxt = P.copy()
-            nxt[..., d:, :, :] = P[..., d:, :, :] @ P[..., :-d, :, :]
-            nxt[..., d:, :, :] /= np.abs(nxt[..., d:, :, :]).max(axis=(-2, -1), keepdims=True)
-            P = nxt
-            d *= 2
-        v0 = np.ones(k) if initial is None else _commonality(np.asarray(initial.values))[..., 1:]
-        V = np.einsum("...tij,...j->...ti", P, np.broadcast_to(v0, shape[:-1] + (k,)))
-        Q = np.zeros(shape + (size,))
-        Q[..., 1:] = np.maximum(V, 0.0)
-        Q /= np.maximum(Q.max(axis=-1, keepdims=True), np.finfo(float).tiny)
-        fused = _from_commonality(Q)
-        fused[..., 0] = 0.0
-        np.maximum(fused, 0.0, out=fused)
-        s_ = fused.sum(axis=-1)
-        if np.any(s_ <= 0.0):
-            names = self._inputs(self._output)
-            pos = [tuple(int(i) for i in p) for p in np.argwhere(s_ <= 0.0)]
-            raise TotalConflictError(
-                f"Fusion.run: total conflict (K = 1) between {', '.join(names)} at (*lead, t) = "
-                f"{', '.join(map(str, pos[:10]))}{' ...' if len(pos) > 10 else ''}: Dempster's "
-                "rule is undefined there.", positions=pos, sources=names)
-        fused /= s_[..., None]
+        if size == 4 and int(np.prod(shape, dtype=np.int64)) >= _jit.MIN_ROWS and _jit.available():
+            # binary frame: the stream's own recursion, frame by frame, compiled (evidence._jit)
+            fused = np.empty(shape + (size,))
+            prev = np.array(np.broadcast_to(_vacuous_values((), size) if initial is None else initial.values,
+                                            shape[:-1] + (size,)))
+            if _jit.binary_recursion([vals[key] for key in keys], mask[..., j], prev, fused, None, alpha):
+                self._raise_total_conflict(np.isnan(fused[..., -1]), 0)
+        else:
+            fused = self._scan(vals, keys, mask[..., j], initial, alpha)
         # the recursion's own mass (its own discount) and what entered the node (the fusion's too)
         prev = np.empty(shape + (size,))
         prev[..., 0, :] = _vacuous_values((), size) if initial is None else np.asarray(initial.values)
@@ -1007,6 +982,45 @@ class Fusion:
         mine[..., -1] += 1.0 - rel
         own[r] = mask_values(mine, mask[..., j])
         vals[f"discount:{r}"] = self._discounted(r, own[r])
+        return fused
+
+    def _scan(self, vals: dict[str, np.ndarray], keys: list[str], dropped: np.ndarray, initial: Mass | None,
+              alpha: float) -> np.ndarray:
+        """The fused masses of :meth:`_run_scan` by the matrix prefix product (any frame)."""
+        shape = dropped.shape
+        T = shape[-1]
+        size = self.frame.size
+        k = size - 1
+        o = np.ones(shape + (size,))
+        for key in keys:
+            o *= _commonality(vals[key])
+        o = o[..., 1:]
+        a = np.where(dropped, 0.0, alpha)[..., None, None]
+        signs = _nonempty_signs(size)[1:]
+        # A_t[i, l] = o_t[i] (a_t δ_il + (1 - a_t) s_l)
+        P = o[..., :, None] * (a * np.eye(k) + (1.0 - a) * signs[None, :])
+        # (a zero matrix is total conflict: it stays zero, and the zero fused mass below says so)
+        tiny = np.finfo(float).tiny
+        P /= np.maximum(np.abs(P).max(axis=(-2, -1), keepdims=True), tiny)
+        d = 1
+        while d < T:
+            nxt = P.copy()
+            nxt[..., d:, :, :] = P[..., d:, :, :] @ P[..., :-d, :, :]
+            nxt[..., d:, :, :] /= np.maximum(np.abs(nxt[..., d:, :, :]).max(axis=(-2, -1), keepdims=True), tiny)
+            P = nxt
+            d *= 2
+        v0 = np.ones(k) if initial is None else _commonality(np.asarray(initial.values))[..., 1:]
+        V = np.einsum("...tij,...j->...ti", P, np.broadcast_to(v0, shape[:-1] + (k,)))
+        Q = np.zeros(shape + (size,))
+        Q[..., 1:] = np.maximum(V, 0.0)
+        Q /= np.maximum(Q.max(axis=-1, keepdims=True), tiny)
+        fused = _from_commonality(Q)
+        fused[..., 0] = 0.0
+        np.maximum(fused, 0.0, out=fused)
+        s_ = fused.sum(axis=-1)
+        if np.any(s_ <= 0.0):
+            self._raise_total_conflict(s_ <= 0.0, 0)
+        fused /= s_[..., None]
         return fused
 
     def _combine(self, node: str, masses: dict[str, np.ndarray], where: str = "Fusion.run",
@@ -1183,7 +1197,12 @@ class Fusion:
         single = len(self._order) == 1
         fused = np.empty(shape + (size,))
         conflict = np.empty(shape)
-        carry = self._initial_carry(lead, initial)
+        compiled = size == 4 and int(np.prod(shape, dtype=np.int64)) >= _jit.MIN_ROWS and _jit.available()
+        if compiled:
+            prev = np.array(np.broadcast_to(_vacuous_values((), size) if initial is None else initial.values,
+                                            lead + (size,)))
+        else:
+            carry = self._initial_carry(lead, initial)
         ws = _Workspace.for_thread()
         try:
             for c0 in range(0, T, block):
@@ -1192,8 +1211,17 @@ class Fusion:
                 for node in self._order:
                     if node not in downstream:
                         sl[node] = self._combine(node, sl, "Fusion.run", c0)[0]
-                carry = self._fast_block([sl[k] for k in keys], mask[..., c0:c1, j], carry, c0,
-                                         fused[..., c0:c1, :], conflict[..., c0:c1] if single else None, ws)
+                out, k_out = fused[..., c0:c1, :], conflict[..., c0:c1] if single else None
+                if compiled:
+                    # the stream's own recursion, frame by frame, compiled (evidence._jit)
+                    bad = _jit.binary_recursion([sl[k] for k in keys], mask[..., c0:c1, j], prev, out, k_out)
+                    if bad is None:
+                        raise RuntimeError("evidence._jit was switched off during Fusion.run")
+                    if bad:
+                        self._raise_total_conflict(np.isnan(out[..., -1]), c0)
+                else:
+                    carry = self._fast_block([sl[k] for k in keys], mask[..., c0:c1, j], carry, c0,
+                                             out, k_out, ws)
         finally:
             ws.release_if_large()
         init = None if initial is None else np.asarray(initial.values)
@@ -1301,12 +1329,7 @@ class Fusion:
             z_last[rows] = Z[..., -1]
         mx = W.max(axis=-2)
         if not mx.min() > -np.inf:
-            names = self._inputs(self._output)
-            pos = [tuple(int(i) for i in p[:-1]) + (int(p[-1]) + c0,) for p in np.argwhere(np.isneginf(mx))]
-            raise TotalConflictError(
-                f"Fusion.run: total conflict (K = 1) between {', '.join(names)} at (*lead, t) = "
-                f"{', '.join(map(str, pos[:10]))}{' ...' if len(pos) > 10 else ''}: Dempster's "
-                "rule is undefined there.", positions=pos, sources=names)
+            self._raise_total_conflict(np.isneginf(mx), c0)
         W -= mx[..., None, :]
         new_log = np.where(z_last, 0.0, W[..., -1])
         Q = np.exp(W, out=W)  # ∝ the fused commonalities, largest 1
@@ -1353,6 +1376,15 @@ class Fusion:
             np.subtract(1.0, s, out=conflict)
             np.clip(conflict, 0.0, 1.0, out=conflict)
         return new_log, z_last, fused[..., -1, :].copy()
+
+    def _raise_total_conflict(self, where: np.ndarray, c0: int) -> None:
+        """TotalConflictError for the frames ``where`` ``(*lead, C)`` of the block starting at ``c0``."""
+        names = self._inputs(self._output)
+        pos = [tuple(int(i) for i in p[:-1]) + (int(p[-1]) + c0,) for p in np.argwhere(where)]
+        raise TotalConflictError(
+            f"Fusion.run: total conflict (K = 1) between {', '.join(names)} at (*lead, t) = "
+            f"{', '.join(map(str, pos[:10]))}{' ...' if len(pos) > 10 else ''}: Dempster's "
+            "rule is undefined there.", positions=pos, sources=names)
 
     def _others_q(self, arrays: list[np.ndarray], lead: tuple[int, ...], C: int, ws: _Workspace) -> np.ndarray:
         """Product of the commonalities of ``arrays`` ``(*lead, C, 2**n)`` for ``A ≠ ∅``, subset-major ``(*lead, 2**n - 1, C)``."""

@@ -74,6 +74,8 @@ from typing import Any
 
 import numpy as np
 
+from evidence._jit import compile_kernel
+
 __all__ = [
     "distance",
     "prefix_distances",
@@ -91,22 +93,15 @@ CACHE_ENABLED = True
 def _jit(func: Callable[..., Any]) -> Any:
     """``numba.njit(cache=True, nogil=True, fastmath=False)``, or without the cache.
 
-    numba looks for a writable ``__pycache__`` next to the source, then for a
-    user-wide cache directory (``NUMBA_CACHE_DIR`` or the user's cache); when
-    there is none (a read-only install in a sandbox), caching raises at
-    decoration time. Then the kernel is compiled in memory instead, which only
-    costs the compile time once per process.
+    See :func:`evidence._jit.compile_kernel`: where numba finds no writable
+    cache directory (a read-only install in a sandbox) the kernel is
+    compiled in memory, once per process, and :data:`CACHE_ENABLED` says so.
     """
     global CACHE_ENABLED
-    import numba
-
-    try:
-        return numba.njit(cache=True, nogil=True, fastmath=False)(func)
-    except RuntimeError as exc:  # "cannot cache function ...: no locator available"
-        if "cannot cache" not in str(exc):
-            raise
+    kernel, cached = compile_kernel(func)
+    if not cached:
         CACHE_ENABLED = False
-        return numba.njit(cache=False, nogil=True, fastmath=False)(func)
+    return kernel
 
 
 # ---------------------------------------------------------------------------

@@ -44,6 +44,28 @@ def test_import_evidence_does_not_import_torch_or_plugins():
     mods = _imported_after("import evidence; evidence.Mass; evidence.combine; evidence.available_sources()")
     assert "torch" not in mods
     assert "predictors" not in mods and "earlyturn" not in mods
+    assert "numba" not in mods  # the compiled kernels load on the first large binary-frame batch
+    assert "matplotlib" not in mods
+
+
+def test_evidence_imports_only_its_allowed_packages():
+    """DESIGN.md: evidence uses numpy, scipy, networkx; two optional imports, each in one place, lazily.
+
+    numba for the compiled kernels (evidence._jit), matplotlib for Fusion.draw
+    (networkx draws with it).
+    """
+    import ast
+    allowed = {"numpy", "scipy", "networkx", "evidence", "hypothesis"}  # hypothesis: evidence.testing
+    optional = {"numba": "_jit.py", "matplotlib": "fusion.py"}
+    for path in sorted(ROOT.joinpath("evidence").rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import)
+                     else [node.module] if isinstance(node, ast.ImportFrom) and node.level == 0 else [])
+            for name in names:
+                top = name.split(".")[0]
+                if top in sys.stdlib_module_names or top in allowed:
+                    continue
+                assert optional.get(top) == path.name, f"{path.relative_to(ROOT)} imports {name}"
 
 
 def test_import_predictors_does_not_import_torch():

@@ -1,0 +1,243 @@
+"""The compiled binary-frame kernels (evidence._jit) equal the numpy routes they replace.
+
+Every test runs the same call twice, once with the kernels (``MIN_ROWS``
+lowered so that small batches use them) and once with them switched off
+(``ENABLED = False``), and compares: Dempster's rule and the conflict
+bit for bit (same sums in the same order), the conjunctive rule to one
+rounding, the fusion's recursions against the stream. Also: total conflict,
+strided and read-only inputs, and that numba stays optional and lazy.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import evidence as ev
+import evidence.fusion as fusion_module
+from context.recursion import TemporalRecursion
+from context.task_progress import TaskProgress
+from evidence import _jit
+from evidence.sources import FunctionSource
+from evidence.testing.strategies import masses
+
+F2 = ev.Frame(["operating", "requesting"])
+SHAPES = [(1,), (7,), (3, 5), (2, 3, 4)]
+
+
+@pytest.fixture
+def compiled(monkeypatch):
+    """Kernels for batches of any size; yields a context manager that switches them off."""
+    if not _jit.available():
+        pytest.skip("numba is not importable here")
+    monkeypatch.setattr(_jit, "MIN_ROWS", 1)
+
+    class Off:
+        def __enter__(self):
+            monkeypatch.setattr(_jit, "ENABLED", False)
+
+        def __exit__(self, *exc):
+            monkeypatch.setattr(_jit, "ENABLED", True)
+
+    return Off()
+
+
+def two_routes(off, fn):
+    got = fn()
+    with off:
+        ref = fn()
+    return got, ref
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data(), shape=st.sampled_from(SHAPES), k=st.integers(2, 6))
+def test_dempster_and_conflict_bit_for_bit(compiled, data, shape, k):
+    ms = [data.draw(masses(F2, shape, max_focal=3)) for _ in range(k)]
+    got, ref = two_routes(compiled, lambda: ev.combine(ms, on_total_conflict="nan").values)
+    np.testing.assert_array_equal(got, ref)
+    got, ref = two_routes(compiled, lambda: ev.conflict(ms))
+    np.testing.assert_array_equal(got, ref)
+    got, ref = two_routes(compiled, lambda: ev.weight_of_conflict(ms))
+    np.testing.assert_array_equal(got, ref)
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data(), shape=st.sampled_from(SHAPES), k=st.integers(2, 5),
+       rule=st.sampled_from(["conjunctive", "yager"]))
+def test_unnormalised_rules_to_one_rounding(compiled, data, shape, k, rule):
+    ms = [data.draw(masses(F2, shape, normalized=False, max_focal=4)) for _ in range(k)]
+    got, ref = two_routes(compiled, lambda: ev.combine(ms, rule=rule).values)
+    np.testing.assert_allclose(got, ref, rtol=0, atol=4e-16 * k)
+    assert got.shape == shape + (4,)
+
+
+@pytest.mark.parametrize("on_total_conflict", ["raise", "nan"])
+def test_total_conflict_same_positions_and_message(compiled, on_total_conflict):
+    a = np.tile([0.0, 0.6, 0.1, 0.3], (4, 6, 1))
+    b = np.tile([0.0, 0.2, 0.5, 0.3], (4, 6, 1))
+    a[1, 2] = [0.0, 1.0, 0.0, 0.0]
+    b[1, 2] = [0.0, 0.0, 1.0, 0.0]
+    a[3, 5] = [0.0, 0.0, 1.0, 0.0]
+    b[3, 5] = [0.0, 1.0, 0.0, 0.0]
+    ms = [ev.Mass(F2, a), ev.Mass(F2, b)]
+
+    def call():
+        try:
+            return ev.combine(ms, on_total_conflict=on_total_conflict, names=["myo", "epoc"]).values
+        except ev.TotalConflictError as exc:
+            return exc
+    got, ref = two_routes(compiled, call)
+    if on_total_conflict == "raise":
+        assert isinstance(got, ev.TotalConflictError) and str(got) == str(ref)
+        assert list(got.positions) == list(ref.positions) == [(1, 2), (3, 5)]
+        assert "myo" in str(got) and "epoc" in str(got)
+    else:
+        np.testing.assert_array_equal(got, ref)
+        assert np.isnan(got[1, 2]).all() and not np.isnan(got[0]).any()
+        np.testing.assert_array_equal(ev.conflict(ms)[[1, 3], [2, 5]], 1.0)
+
+
+def test_strided_and_read_only_inputs(compiled):
+    rng = np.random.default_rng(0)
+    base = rng.dirichlet(np.ones(3), size=(40, 30))
+    full = np.concatenate([np.zeros((40, 30, 1)), base], axis=-1)
+    strided = full[::2, 1::3]                       # not contiguous
+    ro = np.array(full[:20, :10])
+    ro.flags.writeable = False
+    transposed = np.ascontiguousarray(full[:10, :20].transpose(1, 0, 2))  # (20, 10)
+    ms = [ev.Mass(F2, strided), ev.Mass(F2, ro), ev.Mass(F2, transposed)]
+    got, ref = two_routes(compiled, lambda: ev.combine(ms).values)
+    np.testing.assert_array_equal(got, ref)
+    assert got.flags.owndata and got.flags.c_contiguous
+    assert ev.combine(ms).batch_shape == (20, 10)
+
+
+def test_broadcasting_shapes_take_the_numpy_route(compiled):
+    rng = np.random.default_rng(1)
+    a = ev.Mass.bayesian(F2, rng.dirichlet([1, 1], size=(5, 1)))
+    b = ev.Mass.simple(F2, "requesting", rng.uniform(0, 1, size=(1, 7)))
+    got, ref = two_routes(compiled, lambda: ev.combine(a, b).values)
+    np.testing.assert_array_equal(got, ref)
+    assert got.shape == (5, 7, 4)
+
+
+def test_agrees_with_the_reference_oracle(compiled):
+    from evidence.testing import reference as ref
+    rng = np.random.default_rng(2)
+    ms = [ev.Mass(F2, np.concatenate([np.zeros((9, 1)), rng.dirichlet([1, 1, 1], size=9)], -1)) for _ in range(4)]
+    got = ev.combine(ms)
+    for i in range(9):
+        want = ref.to_mass(F2, ref.dempster([ref.from_mass(m[i]) for m in ms]))
+        np.testing.assert_allclose(got[i].values, want.values, rtol=1e-12, atol=1e-15)
+
+
+# ---------------------------------------------------------------------------
+# the fusion's recursions
+# ---------------------------------------------------------------------------
+def identity(values):
+    return values
+
+
+def safe(shape, rng):
+    v = rng.dirichlet(np.ones(3), size=shape)
+    v = np.concatenate([np.zeros(shape + (1,)), v], axis=-1)
+    kind = rng.integers(0, 3, size=shape)
+    v[kind == 1] = [0.0, 0.3, 0.7, 0.0]             # Bayesian: q(Ω) = 0
+    v[kind == 2] = [0.0, 0.0, 0.4, 0.6]             # simple support
+    return v
+
+
+@pytest.mark.parametrize("lead", [(), (3,), (2, 3)])
+@pytest.mark.parametrize("reliability", [1.0, 0.7])
+@pytest.mark.parametrize("block", [1, None], ids=["blocks-of-64", "one-block"])
+def test_recursion_kernel_equals_the_stream_and_the_numpy_route(compiled, lead, reliability, block, monkeypatch):
+    rng = np.random.default_rng(11)
+    T, n = 150, 3
+    xs = {f"s{i}": safe(lead + (T,), rng) for i in range(n)}
+    mask = rng.random(lead + (T, n + 2)) < 0.25
+    lengths = rng.integers(0, T + 1, size=lead)
+    if block:
+        monkeypatch.setattr(fusion_module, "_BLOCK", block)
+    srcs = [FunctionSource(f"s{i}", F2, identity, vectorized=True, event_ndim=1) for i in range(n)]
+    fusion = ev.Fusion(F2, srcs + [TaskProgress(), TemporalRecursion(reliability=reliability)])
+    got, ref = two_routes(compiled, lambda: fusion.run(xs, dropout=mask, lengths=lengths))
+    stream = fusion.run_streaming(xs, dropout=mask, lengths=lengths)
+    # the kernel is the stream's own arithmetic: equal to rounding (the numpy routes sum logs or scan)
+    assert got.allclose(stream, rtol=1e-14, atol=1e-15)
+    assert got.allclose(ref, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(got.sources["previous"].values, stream.sources["previous"].values, atol=1e-15)
+    pad = np.arange(T) >= lengths[..., None]
+    np.testing.assert_array_equal(got.fused.values[pad], np.tile([0.0, 0.0, 0.0, 1.0], (int(pad.sum()), 1)))
+    np.testing.assert_array_equal(got.conflict[pad], 0.0)
+
+
+@pytest.mark.parametrize("reliability", [1.0, 0.5])
+def test_recursion_kernel_total_conflict_names_the_positions(compiled, reliability):
+    T = 30
+    rng = np.random.default_rng(3)
+    xs = {"s0": safe((2, T), rng), "s1": safe((2, T), rng)}
+    xs["s0"][1, 20] = [0.0, 1.0, 0.0, 0.0]
+    xs["s1"][1, 20] = [0.0, 0.0, 1.0, 0.0]
+    srcs = [FunctionSource(f"s{i}", F2, identity, vectorized=True, event_ndim=1) for i in range(2)]
+    fusion = ev.Fusion(F2, srcs + [TemporalRecursion(reliability=reliability)])
+
+    def call():
+        with pytest.raises(ev.TotalConflictError) as info:
+            fusion.run(xs)
+        return info.value
+    got, ref = two_routes(compiled, call)
+    assert got.positions[0] == ref.positions[0] == (1, 20)
+    assert str(got).split(" at ")[0] == str(ref).split(" at ")[0]
+
+
+def test_initial_mass_continues_the_recursion_across_chunks(compiled):
+    rng = np.random.default_rng(5)
+    T = 80
+    xs = {"s0": safe((T,), rng), "s1": safe((T,), rng)}
+    srcs = [FunctionSource(f"s{i}", F2, identity, vectorized=True, event_ndim=1) for i in range(2)]
+    for rel in (1.0, 0.8):
+        fusion = ev.Fusion(F2, srcs + [TemporalRecursion(reliability=rel)])
+        whole = fusion.run(xs)
+        first = fusion.run({k: v[:50] for k, v in xs.items()})
+        rest = fusion.run({k: v[50:] for k, v in xs.items()}, initial=first.fused[-1], offset=50)
+        np.testing.assert_allclose(rest.fused.values, whole.fused.values[50:], atol=1e-15)
+        np.testing.assert_allclose(rest.conflict, whole.conflict[50:], atol=1e-15)
+
+
+# ---------------------------------------------------------------------------
+# optional and lazy
+# ---------------------------------------------------------------------------
+def test_numba_missing_falls_back_to_numpy(monkeypatch):
+    monkeypatch.setattr(_jit, "_kernels", None)
+    monkeypatch.setattr(_jit, "ENABLED", True)
+    monkeypatch.setattr(_jit, "MIN_ROWS", 1)
+    monkeypatch.setitem(sys.modules, "numba", None)        # import numba -> ImportError
+    ms = [ev.Mass.bayesian(F2, [[0.3, 0.7]] * 3), ev.Mass.simple(F2, "requesting", [0.5, 0.2, 0.9])]
+    out = ev.combine(ms).values
+    assert not _jit.available() and _jit.ENABLED is False
+    assert _jit.binary_combine([m.values for m in ms], True) is None
+    # Bayesian (0.3, 0.7) with a simple support s for "requesting": m(requesting) = 0.7 / (1 - 0.3 s)
+    s = np.array([0.5, 0.2, 0.9])
+    np.testing.assert_allclose(out[:, 2], 0.7 / (1.0 - 0.3 * s), rtol=1e-15)
+
+
+@pytest.mark.parametrize("env, expect", [("0", "False"), ("1", "True")])
+def test_switch_and_lazy_import(env, expect):
+    code = ("import sys, numpy as np, evidence as ev\n"
+            "assert 'numba' not in sys.modules, 'import evidence loaded numba'\n"
+            "f = ev.Frame(['a', 'b'])\n"
+            "ev.combine(ev.Mass.bayesian(f, [0.4, 0.6]), ev.Mass.bayesian(f, [0.5, 0.5]))\n"
+            "assert 'numba' not in sys.modules, 'a single frame loaded numba'\n"
+            "m = ev.Mass.bayesian(f, np.tile([0.4, 0.6], (5000, 1)))\n"
+            "ev.combine(m, m)\n"
+            "from evidence import _jit\n"
+            "print(_jit.available())\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
+                         env={**__import__("os").environ, "EVIDENCE_JIT": env})
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == expect
