@@ -4,7 +4,11 @@ Workloads (issue 2, "Speed"):
 
 1. Dempster's rule of 4 sources on a binary frame over 100,000 frames (one
    batched mass per source): earlyturn vs a hand-written numpy closed form,
-   torchbelief's batched call, and per-frame loops of pyds and pybelief.
+   torchbelief's batched call, and per-frame loops of pyds and pybelief;
+   timed twice, "cold" (each contender's turn starts with the caches full of
+   the others' data) and "warm" (the best of six calls in a row per turn, as
+   back-to-back calls run). earlyturn uses its compiled kernels where numba is installed
+   (``EVIDENCE_JIT=0`` times the numpy route instead).
 2. Dempster's rule of two masses with every focal set at n = 12 and n = 20:
    earlyturn vs a plain numpy FMT and torchbelief (n <= 16 only).
 3. bel and pl of every subset at n = 10 (one mass, and a batch of 1,000):
@@ -33,6 +37,7 @@ from collections.abc import Callable
 import numpy as np
 
 import evidence as ev
+from evidence import _jit
 
 FRAMES = 100_000
 
@@ -42,23 +47,34 @@ def best(fn: Callable[[], object], repeat: int, number: int = 1) -> float:
     return race({"_": fn}, repeat, number)["_"]
 
 
-def race(fns: dict[str, Callable[[], object]], repeat: int, number: int = 1) -> dict[str, float]:
+def race(fns: dict[str, Callable[[], object]], repeat: int, number: int = 1,
+         warm: bool = False) -> dict[str, float]:
     """Like :func:`best` for several implementations, interleaved round by round.
 
     On a shared machine the load drifts; timing the contenders in alternation
     exposes them to the same drift, so their ratio is steadier than if each
-    were timed in its own block.
+    were timed in its own block. The price: each contender starts its turn
+    with caches full of the previous one's data ("cold"). With ``warm=True``
+    each turn times :data:`WARM_CALLS` calls in a row and keeps the best, as
+    back-to-back calls (``timeit``) run: on this VM a memory-bound call gets
+    faster over its first four or five repetitions after another workload
+    (2.8, 2.5, 1.8, 1.5, 1.2, 1.1 ms), more than one warm-up call shows.
     """
     for fn in fns.values():
         fn()  # warm-up (imports, caches, allocator)
     times: dict[str, list[float]] = {k: [] for k in fns}
     for _ in range(repeat):
         for name, fn in fns.items():
-            t0 = time.perf_counter()
-            for _ in range(number):
-                fn()
-            times[name].append((time.perf_counter() - t0) / number)
+            for _ in range(WARM_CALLS if warm else 1):
+                t0 = time.perf_counter()
+                for _ in range(number):
+                    fn()
+                times[name].append((time.perf_counter() - t0) / number)
     return {k: min(v) for k, v in times.items()}
+
+
+#: Calls in a row per turn of a warm :func:`race`.
+WARM_CALLS = 6
 
 
 # ---------------------------------------------------------------------------
@@ -190,8 +206,9 @@ def main(argv: list[str] | None = None) -> int:
                                           {j: float(a[t, j]) for j in (1, 2, 3) if a[t, j] > 0})
                 acc = m if acc is None else acc.combine_dempster(m)
 
-    # all in one interleaved race, so that every ratio sees the same load
-    t = race({
+    # all in one interleaved race, so that every ratio sees the same load; twice: cold
+    # (each turn starts after the others trashed the caches) and warm (best of calls in a row)
+    contenders = {
         "ours": lambda: ev.combine(masses),
         "numpy": lambda: numpy_binary_dempster(arrays),
         "build": lambda: ev.combine([ev.Mass(f2, a) for a in arrays]),
@@ -199,30 +216,35 @@ def main(argv: list[str] | None = None) -> int:
         "pyds": pyds_loop,
         "pybelief": pybelief_loop,
         "pybelief+build": pybelief_loop_from_arrays,
-    }, repeat * 2)
+    }
     scale = frames / loop_frames
-    t_ours, t_np, t_tb = t["ours"], t["numpy"], t["torch"]
-    t_pyds, t_pb = t["pyds"] * scale, t["pybelief"] * scale
-    row(w1, "earlyturn ev.combine", t_ours)
-    row(w1, "numpy closed form (hand-written)", t_np)
-    row(w1, "earlyturn, incl. validated Mass()", t["build"])
-    row(w1, "torchbelief combine (batched)", t_tb)
-    row(w1, "pyds per-frame loop", t_pyds, f"timed on {loop_frames} frames, scaled")
-    row(w1, "pybelief per-frame loop", t_pb, f"timed on {loop_frames} frames, scaled")
-    t_pbb = t["pybelief+build"] * scale
-    row(w1, "pybelief per-frame loop, building masses from arrays", t_pbb,
-        f"timed on {loop_frames} frames, scaled")
+    ratios = []
+    for mode in ("cold", "warm"):
+        t = race(contenders, repeat * 2, warm=mode == "warm")
+        t_ours, t_np, t_tb = t["ours"], t["numpy"], t["torch"]
+        t_pyds, t_pb = t["pyds"] * scale, t["pybelief"] * scale
+        t_pbb = t["pybelief+build"] * scale
+        w = f"{w1} ({mode})"
+        row(w, "earlyturn ev.combine", t_ours)
+        row(w, "numpy closed form (hand-written)", t_np)
+        row(w, "earlyturn, incl. validated Mass()", t["build"])
+        row(w, "torchbelief combine (batched)", t_tb)
+        row(w, "pyds per-frame loop", t_pyds, f"timed on {loop_frames} frames, scaled")
+        row(w, "pybelief per-frame loop", t_pb, f"timed on {loop_frames} frames, scaled")
+        row(w, "pybelief per-frame loop, building masses from arrays", t_pbb,
+            f"timed on {loop_frames} frames, scaled")
+        ratios += [
+            (w, "earlyturn / numpy closed form", t_ours / t_np, "<= 2"),
+            (w, "torchbelief / earlyturn", t_tb / t_ours, ">= 25"),
+            (w, "fastest per-frame loop / earlyturn", min(t_pyds, t_pb) / t_ours, ">= 500"),
+            (w, "same, loop building its masses / earlyturn", t_pbb / t_ours, "(info)"),
+            (w, "torchbelief / numpy closed form", t_tb / t_np, "(info)"),
+            (w, "fastest per-frame loop / numpy closed form", min(t_pyds, t_pb) / t_np, "(info)"),
+        ]
     # agreement (not timed)
     ours = ev.combine(masses).values
     np.testing.assert_allclose(ours, numpy_binary_dempster(arrays), atol=1e-12)
     np.testing.assert_allclose(ours, tb.combine(tens, tframe, rule="dempster")[0].numpy(), atol=1e-12)
-    ratios = [
-        (w1, "earlyturn / numpy closed form", t_ours / t_np, "<= 2"),
-        (w1, "torchbelief / earlyturn", t_tb / t_ours, ">= 25"),
-        (w1, "fastest per-frame loop / earlyturn", min(t_pyds, t_pb) / t_ours, ">= 500"),
-        (w1, "same, loop building its masses / earlyturn", t_pbb / t_ours, "(info)"),
-        (w1, "fastest per-frame loop / numpy closed form", min(t_pyds, t_pb) / t_np, "(info)"),
-    ]
 
     # -- 2. two dense masses, n = 12 and n = 20 -----------------------------------------
     for n in (12, 20):
@@ -299,6 +321,11 @@ def main(argv: list[str] | None = None) -> int:
             f"{repeat} runs and still noisy; compare ratios from one run, not absolute times "
             "across runs. Per-frame library loops were timed on "
             f"{loop_frames} frames and scaled linearly to {frames:,}.",
+            "",
+            "earlyturn's compiled binary-frame kernels (evidence._jit, numba): "
+            f"{'on' if _jit.available() else 'off (numpy routes)'}. Workload 1 is timed cold (contenders "
+            "interleaved call by call, so each starts with the caches full of the others' data) and "
+            "warm (the best of six calls in a row per turn, as back-to-back calls run).",
             "",
             f"Command: `.venv/bin/python benchmarks/bench_evidence.py {' '.join(argv or sys.argv[1:])}`",
             "",

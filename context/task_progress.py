@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from evidence.sources import EvidenceSource, FusionState, as_mask, mask_values
+from evidence.sources import EvidenceSource, FusionState, as_mask, vacate
 
 __all__ = ["TaskProgress"]
 
@@ -137,13 +137,16 @@ class TaskProgress(EvidenceSource):
                              f"Got shape {arr.shape}.") from None
 
     def _values(self, seen: np.ndarray, L: np.ndarray) -> np.ndarray:
-        p = self.a + self.slope * np.minimum(seen / L, 1.0)
-        p = np.clip(p, 0.0, 1.0)
+        p = np.asarray(np.divide(seen, L), dtype=float)  # 0-d (a stream's frame) stays an array
+        np.minimum(p, 1.0, out=p)
+        p *= self.slope
+        p += self.a
+        np.clip(p, 0.0, 1.0, out=p)
         h = 1 << self.frame.index(self.hypothesis)
         comp = self.frame.full & ~h
         out = np.zeros(p.shape + (self.frame.size,))
         out[..., h] = p
-        out[..., comp] = 1.0 - p
+        np.subtract(1.0, p, out=out[..., comp])
         return out
 
     def evaluate(self, x: np.ndarray | None = None, *, mask: np.ndarray | None = None,
@@ -165,7 +168,7 @@ class TaskProgress(EvidenceSource):
         seen = np.arange(offset + 1, offset + T + 1, dtype=float)
         vals = self._values(seen, L[..., None])
         m = as_mask(mask, shape, f"TaskProgress {self.name!r}")
-        return Mass(self.frame, mask_values(vals, m), validate=False)
+        return Mass(self.frame, vacate(vals, m), validate=False)  # vals is our own
 
     def reset(self, lead: tuple[int, ...] = ()) -> None:
         """Nothing is kept between frames (the time comes in ``state.t``)."""
@@ -186,7 +189,7 @@ class TaskProgress(EvidenceSource):
         t = np.broadcast_to(np.asarray(state.t, dtype=float), lead)
         vals = self._values(t + 1.0, self._lengths(state, lead))
         m = as_mask(dropped, lead, f"TaskProgress {self.name!r}.step")
-        return Mass(self.frame, mask_values(vals, m), validate=False)
+        return Mass(self.frame, vacate(vals, m), validate=False)  # vals is our own
 
     @classmethod
     def conformance_example(cls) -> tuple[EvidenceSource, dict[str, Any]]:

@@ -30,7 +30,10 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["ENABLED", "MIN_ROWS", "available", "compile_kernel", "binary_combine", "binary_nonempty", "binary_recursion"]
+__all__ = [
+    "ENABLED", "MIN_ROWS", "available", "compile_kernel", "binary_combine", "binary_dempster_conflict",
+    "binary_nonempty", "binary_recursion",
+]
 
 #: False when ``EVIDENCE_JIT=0`` is set, or after numba failed to import; the
 #: numpy routes are then used everywhere. Tests switch it to compare routes.
@@ -42,6 +45,11 @@ MIN_ROWS = 2048
 
 #: Rows per block: the commonality buffer (``BLOCK x 4`` floats) stays in L2.
 BLOCK = 16384
+
+#: Up to this many masses are combined in one pass over the rows (a kernel
+#: compiled per count, the loop over the masses unrolled: about 2x faster
+#: than a pass per mass); more go mass by mass, block by block.
+UNROLL = 8
 
 _kernels: dict[str, Any] | None = None
 
@@ -132,6 +140,89 @@ def _to_conjunctive(q, out):  # pragma: no cover - compiled
             out[i, t, 3] = qo
 
 
+def literal_unroll(masses):  # pragma: no cover - replaced by numba.literal_unroll before compiling
+    """Stand-in, so that the module imports (and reads) without numba."""
+    return masses
+
+
+# One pass over the rows for a few masses: the loop over the masses is unrolled at compile time
+# (a kernel per count), about 2x faster than a pass per mass. Same operations, in the same order,
+# as _q_first/_q_times and the _to_* kernels. (One kernel with a mode argument ran 2.5x slower, so
+# each output has its own small kernel around the shared, inlined row helpers.)
+def _row_q_py(masses, r):  # pragma: no cover - compiled
+    """``(q({a}), q({b}), q(Ω))`` of the conjunctive combination of ``masses`` at row ``r``."""
+    qa = 1.0
+    qb = 1.0
+    qo = 1.0
+    for a in literal_unroll(masses):
+        qa *= a[r, 1] + a[r, 3]
+        qb *= a[r, 2] + a[r, 3]
+        qo *= a[r, 3]
+    return qa, qb, qo
+
+
+def _row_total_py(masses, r):  # pragma: no cover - compiled
+    """``Π_j Σ_A m_j(A)`` at row ``r`` (1 for normalised masses; the conjunctive rule's ``q(∅)``)."""
+    tot = 1.0
+    for a in literal_unroll(masses):
+        tot *= ((a[r, 0] + a[r, 1]) + a[r, 2]) + a[r, 3]
+    return tot
+
+
+_row_q = _row_q_py          # rebound to the compiled helpers by _load
+_row_total = _row_total_py
+
+
+def _dempster_pass(masses, out, conflict):  # pragma: no cover - compiled
+    """Dempster's rule of ``masses`` (a tuple of ``(rows, 4)``) into ``out``.
+
+    NaN rows where ``s = Σ_{A≠∅} m(A) <= 0``, counted in the return value;
+    ``K = 1 - s`` (clipped to [0, 1]) into ``conflict`` unless it has no rows.
+    """
+    bad = 0
+    with_k = conflict.shape[0] == out.shape[0]
+    for r in range(out.shape[0]):
+        qa, qb, qo = _row_q(masses, r)
+        st = (qa + qb) - qo
+        if with_k:
+            conflict[r] = min(max(1.0 - st, 0.0), 1.0)
+        if st > 0.0:
+            out[r, 0] = 0.0
+            out[r, 1] = (qa - qo) / st
+            out[r, 2] = (qb - qo) / st
+            out[r, 3] = qo / st
+        else:
+            out[r, 0] = np.nan
+            out[r, 1] = np.nan
+            out[r, 2] = np.nan
+            out[r, 3] = np.nan
+            bad += 1
+    return bad
+
+
+def _conjunctive_pass(masses, out):  # pragma: no cover - compiled
+    """The conjunctive rule of ``masses`` into ``out`` (``m(∅) = K``, clipped at 0)."""
+    for r in range(out.shape[0]):
+        qa, qb, qo = _row_q(masses, r)
+        out[r, 0] = max(((_row_total(masses, r) - qa) - qb) + qo, 0.0)
+        out[r, 1] = qa - qo
+        out[r, 2] = qb - qo
+        out[r, 3] = qo
+
+
+def _nonempty_pass(masses, s):  # pragma: no cover - compiled
+    """``s = Σ_{A≠∅} m(A)`` of the conjunctive combination of ``masses``, ``(rows,)``."""
+    for r in range(s.shape[0]):
+        qa, qb, qo = _row_q(masses, r)
+        s[r] = (qa + qb) - qo
+
+
+def _product_pass(masses, q):  # pragma: no cover - compiled
+    """The commonalities ``q`` ``(rows, 3)`` of the conjunctive combination of ``masses``."""
+    for r in range(q.shape[0]):
+        q[r, 0], q[r, 1], q[r, 2] = _row_q(masses, r)
+
+
 def _to_nonempty(q, s):  # pragma: no cover - compiled
     for i in range(q.shape[0]):
         for t in range(q.shape[1]):
@@ -203,7 +294,7 @@ def _recursion(qo, reset, prev, fused, conflict, alpha):  # pragma: no cover - c
 
 def _load() -> dict[str, Any] | None:
     """The compiled kernels, or None when numba is unavailable or switched off."""
-    global _kernels, ENABLED
+    global _kernels, ENABLED, literal_unroll, _row_q, _row_total
     if not ENABLED:
         return None
     if _kernels is None:
@@ -212,14 +303,31 @@ def _load() -> dict[str, Any] | None:
         except ImportError:
             ENABLED = False
             return None
+        from numba import literal_unroll  # the name the row helpers compile against
+        _row_q = compile_kernel(_row_q_py)[0]
+        _row_total = compile_kernel(_row_total_py)[0]
         _kernels = {f.__name__[1:]: compile_kernel(f)[0]
-                    for f in (_q_first, _q_times, _to_dempster, _to_conjunctive, _to_nonempty, _recursion)}
+                    for f in (_q_first, _q_times, _to_dempster, _to_conjunctive, _to_nonempty, _recursion,
+                              _dempster_pass, _conjunctive_pass, _nonempty_pass, _product_pass)}
     return _kernels
 
 
 def available() -> bool:
     """Whether the compiled kernels are in use (numba importable and not switched off); loads them."""
     return _load() is not None
+
+
+_NO_ROWS = np.empty(0)
+
+
+def _tuple(arrays: Sequence[np.ndarray]) -> tuple[np.ndarray, ...]:
+    """The masses as ``(rows, 4)`` read-only C arrays: one numba type, so one compiled kernel per count."""
+    out = []
+    for a in arrays:
+        v = np.ascontiguousarray(a.reshape(-1, 4)).view()
+        v.flags.writeable = False
+        out.append(v)
+    return tuple(out)
 
 
 def _rows3(a: np.ndarray) -> np.ndarray:
@@ -234,10 +342,11 @@ def _product_q(k: dict[str, Any], arrays: Sequence[np.ndarray], q: np.ndarray, l
 
 
 def _usable(arrays: Sequence[np.ndarray]) -> bool:
-    shape = arrays[0].shape
-    return (len(arrays) > 1 and shape[-1] == 4 and all(a.shape == shape for a in arrays[1:])
-            and all(a.dtype == np.float64 for a in arrays)
-            and int(np.prod(shape[:-1], dtype=np.int64)) >= MIN_ROWS)
+    first = arrays[0]
+    if first.size < 4 * MIN_ROWS or len(arrays) < 2 or not ENABLED:   # the stream's frames: leave at once
+        return False
+    shape = first.shape
+    return shape[-1] == 4 and all(a.shape == shape and a.dtype == np.float64 for a in arrays)
 
 
 def binary_combine(arrays: Sequence[np.ndarray], normalized: bool) -> tuple[np.ndarray, int] | None:
@@ -254,9 +363,14 @@ def binary_combine(arrays: Sequence[np.ndarray], normalized: bool) -> tuple[np.n
     if k is None:
         return None
     shape = arrays[0].shape
+    result = np.empty(shape)            # owns its data (the caller wraps it as it is)
+    if len(arrays) <= UNROLL:
+        if normalized:
+            return result, int(k["dempster_pass"](_tuple(arrays), result.reshape(-1, 4), _NO_ROWS))
+        k["conjunctive_pass"](_tuple(arrays), result.reshape(-1, 4))
+        return result, 0
     flat = [_rows3(a) for a in arrays]
     rows = flat[0].shape[1]
-    result = np.empty(shape)            # owns its data (the caller wraps it as it is)
     out = result.reshape(1, rows, 4)
     q = np.empty((1, min(BLOCK, rows), 3 if normalized else 4))
     bad = 0
@@ -271,6 +385,24 @@ def binary_combine(arrays: Sequence[np.ndarray], normalized: bool) -> tuple[np.n
     return result, int(bad)
 
 
+def binary_dempster_conflict(arrays: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray, int] | None:
+    """Dempster's rule and its conflict K in one pass: ``(out, K, bad)``, or None (see :func:`binary_combine`).
+
+    ``bad`` counts the rows in total conflict (NaN in ``out``, K = 1 there).
+    Up to :data:`UNROLL` masses only.
+    """
+    if not _usable(arrays) or len(arrays) > UNROLL:
+        return None
+    k = _load()
+    if k is None:
+        return None
+    shape = arrays[0].shape
+    out = np.empty(shape)
+    conflict = np.empty(shape[:-1])
+    bad = k["dempster_pass"](_tuple(arrays), out.reshape(-1, 4), conflict.reshape(-1))
+    return out, conflict, int(bad)
+
+
 def binary_nonempty(arrays: Sequence[np.ndarray]) -> np.ndarray | None:
     """``Σ_{A≠∅} m(A)`` of the conjunctive combination (``1 - K``), batch shape; or None (see :func:`binary_combine`)."""
     if not _usable(arrays):
@@ -279,9 +411,12 @@ def binary_nonempty(arrays: Sequence[np.ndarray]) -> np.ndarray | None:
     if k is None:
         return None
     shape = arrays[0].shape
+    result = np.empty(shape[:-1])
+    if len(arrays) <= UNROLL:
+        k["nonempty_pass"](_tuple(arrays), result.reshape(-1))
+        return result
     flat = [_rows3(a) for a in arrays]
     rows = flat[0].shape[1]
-    result = np.empty(shape[:-1])
     s = result.reshape(1, rows)
     q = np.empty((1, min(BLOCK, rows), 3))
     for lo in range(0, rows, BLOCK):
@@ -309,10 +444,12 @@ def binary_recursion(arrays: Sequence[np.ndarray], reset: np.ndarray, prev: np.n
     lead, C = reset.shape[:-1], reset.shape[-1]
     L = int(np.prod(lead, dtype=np.int64))
     qo = np.empty((L, C, 3))
-    if arrays:
-        _product_q(k, [a.reshape(L, C, 4) for a in arrays], qo, 0, C)
-    else:
+    if not arrays:
         qo[...] = 1.0
+    elif len(arrays) <= UNROLL:
+        k["product_pass"](_tuple(arrays), qo.reshape(L * C, 3))
+    else:
+        _product_q(k, [a.reshape(L, C, 4) for a in arrays], qo, 0, C)
     direct = not lead
     f = fused.reshape(1, C, 4) if direct else np.empty((L, C, 4))
     kk = (conflict.reshape(1, C) if direct else np.empty((L, C))) if conflict is not None else np.empty((L, 0))

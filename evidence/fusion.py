@@ -183,15 +183,20 @@ def _dempster_from_q(q: np.ndarray, names: Sequence[str], where: str,
     np.maximum(m, 0.0, out=m)  # Möbius round-off below zero is not evidence
     s = m.sum(axis=-1)
     if np.any(s <= 0.0):
-        pos = [tuple(int(i) for i in p) for p in np.argwhere(s <= 0.0)] if np.ndim(s) else [()]
-        if t0 is not None:
-            pos = [p[:-1] + (p[-1] + t0,) for p in pos]
-        raise TotalConflictError(
-            f"{where}: total conflict (K = 1) between {', '.join(names)} at (*lead, t) = "
-            f"{', '.join(map(str, pos[:10]))}{' ...' if len(pos) > 10 else ''}: Dempster's rule is "
-            "undefined there.", positions=pos, sources=names)
+        _raise_node_conflict(s <= 0.0, names, where, t0)
     m /= s[..., None]
     return m, np.clip(1.0 - s, 0.0, 1.0)
+
+
+def _raise_node_conflict(where_k1: np.ndarray, names: Sequence[str], where: str, t0: int | None) -> None:
+    """TotalConflictError for the positions ``where_k1`` (True where K = 1) of one node's combination."""
+    pos = [tuple(int(i) for i in p) for p in np.argwhere(where_k1)] if np.ndim(where_k1) else [()]
+    if t0 is not None:
+        pos = [p[:-1] + (p[-1] + t0,) for p in pos]
+    raise TotalConflictError(
+        f"{where}: total conflict (K = 1) between {', '.join(names)} at (*lead, t) = "
+        f"{', '.join(map(str, pos[:10]))}{' ...' if len(pos) > 10 else ''}: Dempster's rule is "
+        "undefined there.", positions=pos, sources=names)
 
 
 class _Workspace:
@@ -1029,6 +1034,13 @@ class Fusion:
         from evidence._rules import combine
         keys = self._keys[node]
         rule = self._rules[node]
+        if rule == "dempster" and self.frame.size == 4 and len(keys) > 1:
+            compiled = _jit.binary_dempster_conflict([masses[k] for k in keys])
+            if compiled is not None:
+                m, K, bad = compiled
+                if bad:
+                    _raise_node_conflict(np.isnan(m[..., -1]), self._labels[node], f"{where}, node {node!r}", t0)
+                return m, K
         if rule in ("dempster", "conjunctive"):
             # the conjunctive rules are products of commonalities: one pass, K comes with it
             first = masses[keys[0]]
@@ -1062,6 +1074,9 @@ class Fusion:
         """K of the conjunctive combination of every (discounted) input."""
         if len(self._order) == 1 and Ks.get(self._output) is not None:
             return Ks[self._output]  # one node reads every source: its K is the overall K
+        s = _jit.binary_nonempty(arrays) if self.frame.size == 4 else None
+        if s is not None:
+            return np.clip(1.0 - s, 0.0, 1.0)
         q = _commonality(arrays[0])
         for a in arrays[1:]:
             q *= _commonality(a)

@@ -296,12 +296,28 @@ def mask_values(values: np.ndarray, mask: np.ndarray | None) -> np.ndarray:
         return values
     if not (mask.any() if isinstance(mask, np.ndarray) else np.any(mask)):
         return values
-    mask = np.broadcast_to(np.asarray(mask), values.shape[:-1])
-    out = np.array(values, dtype=float, copy=True)  # NaN-safe, unlike a multiply by 0
+    return vacate(np.array(values, dtype=float, copy=True), mask)  # NaN-safe, unlike a multiply by 0
+
+
+def vacate(values: np.ndarray, mask: np.ndarray | None) -> np.ndarray:
+    """:func:`mask_values` in place, for a source's own freshly built array; returns ``values``.
+
+    ``mask`` broadcasts to ``values.shape[:-1]``. A source that builds its
+    values itself saves the copy :func:`mask_values` makes (it must not
+    modify arrays it was given).
+    """
+    if mask is None or mask is False:
+        return values
+    mask = np.asarray(mask)
+    if not mask.any():
+        return values
     vacuous = np.zeros(values.shape[-1])
     vacuous[-1] = 1.0
-    out[mask] = vacuous
-    return out
+    if mask.shape == values.shape[:-1]:
+        values.reshape(-1, values.shape[-1])[np.flatnonzero(mask)] = vacuous
+    else:
+        values[np.broadcast_to(mask, values.shape[:-1])] = vacuous
+    return values
 
 
 def _mass(frame: Frame, values: np.ndarray) -> Mass:

@@ -76,6 +76,22 @@ def test_unnormalised_rules_to_one_rounding(compiled, data, shape, k, rule):
     assert got.shape == shape + (4,)
 
 
+@pytest.mark.parametrize("k", [_jit.UNROLL, _jit.UNROLL + 1, 12])
+@pytest.mark.parametrize("rule", ["dempster", "conjunctive"])
+def test_many_masses_one_pass_or_mass_by_mass(compiled, k, rule, monkeypatch):
+    """Up to UNROLL masses go in one pass, more mass by mass in blocks (BLOCK lowered: several)."""
+    monkeypatch.setattr(_jit, "BLOCK", 64)
+    rng = np.random.default_rng(k)
+    ms = [ev.Mass(F2, np.concatenate([np.zeros((300, 1)), rng.dirichlet([2, 2, 1], size=300)], -1))
+          for _ in range(k)]
+    got, ref = two_routes(compiled, lambda: ev.combine(ms, rule=rule).values)
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-15)
+    if rule == "dempster":
+        np.testing.assert_array_equal(got, ref)
+    got, ref = two_routes(compiled, lambda: ev.conflict(ms))
+    np.testing.assert_array_equal(got, ref)
+
+
 @pytest.mark.parametrize("on_total_conflict", ["raise", "nan"])
 def test_total_conflict_same_positions_and_message(compiled, on_total_conflict):
     a = np.tile([0.0, 0.6, 0.1, 0.3], (4, 6, 1))
@@ -207,6 +223,33 @@ def test_initial_mass_continues_the_recursion_across_chunks(compiled):
         rest = fusion.run({k: v[50:] for k, v in xs.items()}, initial=first.fused[-1], offset=50)
         np.testing.assert_allclose(rest.fused.values, whole.fused.values[50:], atol=1e-15)
         np.testing.assert_allclose(rest.conflict, whole.conflict[50:], atol=1e-15)
+
+
+@pytest.mark.parametrize("topology", [None, {"sensors": ("dempster", ["s0", "s1"]),
+                                               "out": ("dempster", ["sensors", "s2", "context"])}],
+                         ids=["one-node", "staged"])
+@pytest.mark.parametrize("lead", [(), (4,)])
+def test_fusion_without_recursion_both_routes(compiled, topology, lead):
+    rng = np.random.default_rng(13)
+    T = 90
+    xs = {f"s{i}": safe(lead + (T,), rng) for i in range(3)}
+    mask = rng.random(lead + (T, 4)) < 0.3
+    srcs = [FunctionSource(f"s{i}", F2, identity, vectorized=True, event_ndim=1) for i in range(3)]
+    fusion = ev.Fusion(F2, srcs + [TaskProgress(expected_length=30)], topology=topology)
+    got, ref = two_routes(compiled, lambda: fusion.run(xs, dropout=mask))
+    assert got.allclose(ref, rtol=1e-14, atol=1e-15)
+    assert got.allclose(fusion.run_streaming(xs, dropout=mask), rtol=1e-13, atol=1e-15)
+    np.testing.assert_allclose(got.conflict, ev.conflict([got.sources[s] for s in got.source_names]), atol=1e-15)
+    # total conflict in a node: same error on both routes
+    xs["s0"][(0,) * len(lead) + (40,)] = [0.0, 1.0, 0.0, 0.0]
+    xs["s1"][(0,) * len(lead) + (40,)] = [0.0, 0.0, 1.0, 0.0]
+
+    def call():
+        with pytest.raises(ev.TotalConflictError) as info:
+            fusion.run(xs)
+        return info.value
+    got, ref = two_routes(compiled, call)
+    assert str(got) == str(ref) and list(got.positions) == [(0,) * len(lead) + (40,)]
 
 
 # ---------------------------------------------------------------------------

@@ -313,3 +313,19 @@ def test_check_result_repr_lists_every_check():
     assert text.splitlines()[0].startswith("CheckResult(ConstantSource(name='constant'")
     assert "  SKIP input_not_modified: the source takes no input (example_input is None)" in text
     assert "  PASS streaming_equals_batch" in text
+
+
+@pytest.mark.parametrize("shape, mask_shape", [((5,), (5,)), ((2, 6), (2, 6)), ((2, 6), (6,)), ((3, 4), (3, 1)), ((), ())])
+def test_vacate_is_mask_values_in_place(shape, mask_shape):
+    from evidence.sources import mask_values, vacate
+    rng = np.random.default_rng(0)
+    values = rng.dirichlet(np.ones(4), size=shape)
+    mask = rng.random(mask_shape) < 0.5
+    want = mask_values(values, mask)
+    assert want is values or not np.shares_memory(want, values)       # mask_values never writes its input
+    mine = values.copy()
+    got = vacate(mine, mask)
+    assert got is mine
+    np.testing.assert_array_equal(got, want)
+    np.testing.assert_array_equal(got[np.broadcast_to(mask, shape)], np.tile([0.0, 0.0, 0.0, 1.0], (int(np.broadcast_to(mask, shape).sum()), 1)))
+    assert vacate(values, None) is values and vacate(values, np.zeros(mask_shape, bool)) is values
