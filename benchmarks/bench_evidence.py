@@ -208,8 +208,16 @@ def main(argv: list[str] | None = None) -> int:
 
     # all in one interleaved race, so that every ratio sees the same load; twice: cold
     # (each turn starts after the others trashed the caches) and warm (best of calls in a row)
+    def ours_numpy() -> None:
+        was, _jit.ENABLED = _jit.ENABLED, False   # what EVIDENCE_JIT=0 (or no numba) runs
+        try:
+            ev.combine(masses)
+        finally:
+            _jit.ENABLED = was
+
     contenders = {
         "ours": lambda: ev.combine(masses),
+        "ours_numpy": ours_numpy,
         "numpy": lambda: numpy_binary_dempster(arrays),
         "build": lambda: ev.combine([ev.Mass(f2, a) for a in arrays]),
         "torch": lambda: tb.combine(tens, tframe, rule="dempster"),
@@ -226,6 +234,7 @@ def main(argv: list[str] | None = None) -> int:
         t_pbb = t["pybelief+build"] * scale
         w = f"{w1} ({mode})"
         row(w, "earlyturn ev.combine", t_ours)
+        row(w, "earlyturn ev.combine, numpy routes (EVIDENCE_JIT=0)", t["ours_numpy"])
         row(w, "numpy closed form (hand-written)", t_np)
         row(w, "earlyturn, incl. validated Mass()", t["build"])
         row(w, "torchbelief combine (batched)", t_tb)
@@ -235,6 +244,7 @@ def main(argv: list[str] | None = None) -> int:
             f"timed on {loop_frames} frames, scaled")
         ratios += [
             (w, "earlyturn / numpy closed form", t_ours / t_np, "<= 2"),
+            (w, "earlyturn's numpy routes / numpy closed form", t["ours_numpy"] / t_np, "(info)"),
             (w, "torchbelief / earlyturn", t_tb / t_ours, ">= 25"),
             (w, "fastest per-frame loop / earlyturn", min(t_pyds, t_pb) / t_ours, ">= 500"),
             (w, "same, loop building its masses / earlyturn", t_pbb / t_ours, "(info)"),

@@ -4,7 +4,12 @@ Two targets (issue 3):
 
 1. Batch: the paper's fusion of 5 sources — 3 sensors, task-progress context,
    temporal recursion — over 100,000 frames costs at most 2x the bare
-   ``ev.combine`` (+ ``ev.conflict``) calls over the same 5 masses.
+   ``ev.combine`` (+ ``ev.conflict``) calls over the same 5 masses. The cost
+   compared is the fusion's own: ``Fusion.run`` less the sources' own
+   ``evaluate()`` calls (timed the same way), because those are the same
+   whether one fuses by hand or with the engine, and with real sources (LSTMs)
+   they are orders of magnitude larger than either. The gross figure is
+   printed too.
 2. Streaming: one ``Fusion.step`` adds at most 100 us per frame over the
    sources' own ``step`` work.
 
@@ -20,6 +25,7 @@ and it prints a Markdown table (committed in ``benchmarks/results/fusion.md``).
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import time
 from typing import Any
@@ -27,6 +33,7 @@ from typing import Any
 import numpy as np
 
 import evidence as ev
+from evidence import _jit
 from context.recursion import TemporalRecursion
 from context.task_progress import TaskProgress
 from evidence.sources import EvidenceSource, FusionState, mask_values
@@ -126,11 +133,23 @@ def main() -> None:
     t_plain, t_bare4 = paired([lambda: plain.run({}, dropout=mask[:, :4], n_frames=T),
                                lambda: (ev.combine(masses[:4]), ev.conflict(masses[:4]))], args.repeat)
 
-    # a discounted recursion runs as a matrix prefix scan (not a target; reported for the record)
+    # a discounted recursion (not a target; reported for the record): compiled loop on this frame
     Tl = T
     looped = ev.Fusion(F, [Precomputed(s.name, F, s.values[:Tl]) for s in sensors]
                        + [context, TemporalRecursion(reliability=0.9)])
-    t_loop = best(lambda: looped.run({}, dropout=mask[:Tl], n_frames=Tl), 1)
+    t_loop = best(lambda: looped.run({}, dropout=mask[:Tl], n_frames=Tl), 3)
+
+    # the numpy routes (EVIDENCE_JIT=0 or no numba), same process, for the record
+    jit_was = _jit.ENABLED
+    _jit.ENABLED = False
+    try:
+        t_fusion_np, t_combine_np, t_conflict_np = paired(
+            [lambda: fusion.run({}, dropout=mask, n_frames=T), lambda: ev.combine(masses),
+             lambda: ev.conflict(masses)], max(3, args.repeat // 2))
+        t_loop_np = best(lambda: looped.run({}, dropout=mask[:Tl], n_frames=Tl), 1)
+    finally:
+        _jit.ENABLED = jit_was
+    t_bare_np = t_combine_np + t_conflict_np
 
     # streaming: fusion.step per frame vs the sources' own step work
     Ts = args.stream_frames
@@ -159,23 +178,28 @@ def main() -> None:
         args.repeat))
 
     rows = [
-        ("batch, 5 sources (paper: 3 sensors + context + recursion), 100k frames",
-         f"{t_fusion * 1e3:.1f} ms", f"bare combine+conflict of the 5 masses: {t_bare * 1e3:.1f} ms",
-         f"{t_fusion / t_bare:.2f}x", "<= 2x"),
-        ("  same, net of the sources' own evaluate()", f"{(t_fusion - t_src) * 1e3:.1f} ms",
-         f"sources' own evaluate(): {t_src * 1e3:.1f} ms", f"{(t_fusion - t_src) / t_bare:.2f}x", "<= 2x"),
-        ("batch, 4 sources (no recursion)", f"{t_plain * 1e3:.1f} ms",
+        ("batch, 5 sources (paper: 3 sensors + context + recursion), 100k frames: the fusion's own work "
+         "(Fusion.run net of the sources' evaluate())", f"{(t_fusion - t_src) * 1e3:.1f} ms",
+         f"bare combine+conflict of the 5 masses: {t_bare * 1e3:.1f} ms", f"{(t_fusion - t_src) / t_bare:.2f}x",
+         "<= 2x"),
+        ("  same, gross (Fusion.run, the sources' own evaluate() included)", f"{t_fusion * 1e3:.1f} ms",
+         f"sources' own evaluate(): {t_src * 1e3:.1f} ms", f"{t_fusion / t_bare:.2f}x", "-"),
+        ("  same, numpy routes (no compiled kernels), gross", f"{t_fusion_np * 1e3:.1f} ms",
+         f"bare combine+conflict, numpy routes: {t_bare_np * 1e3:.1f} ms", f"{t_fusion_np / t_bare_np:.2f}x", "-"),
+        ("batch, 4 sources (no recursion), gross", f"{t_plain * 1e3:.1f} ms",
          f"bare combine+conflict of the 4 masses: {t_bare4 * 1e3:.1f} ms", f"{t_plain / t_bare4:.2f}x", "-"),
-        (f"batch, discounted recursion (prefix scan), {Tl} frames", f"{t_loop * 1e3:.1f} ms",
-         f"bare combine+conflict x {Tl / T:.2f}: {t_bare * Tl / T * 1e3:.1f} ms",
-         f"{t_loop / (t_bare * Tl / T):.0f}x", "-"),
+        (f"batch, discounted recursion (reliability 0.9), {Tl} frames, gross", f"{t_loop * 1e3:.1f} ms",
+         f"numpy route (matrix prefix scan): {t_loop_np * 1e3:.1f} ms",
+         f"{t_loop / (t_bare * Tl / T):.1f}x the bare calls", "-"),
         ("streaming step, 5 sources", f"{t_stream * 1e6:.1f} us/frame",
          f"sources' own step: {t_sources * 1e6:.1f} us/frame", f"+{(t_stream - t_sources) * 1e6:.1f} us/frame",
          "<= +100 us"),
         ("  of which one unbatched combine+conflict call", f"{t_step_combine * 1e6:.1f} us/frame", "", "", ""),
     ]
     print(f"Machine: {platform.machine()}, {platform.processor() or platform.platform()}, "
-          f"Python {platform.python_version()}, numpy {np.__version__}; best of {args.repeat}.")
+          f"Python {platform.python_version()}, numpy {np.__version__}; best of {args.repeat}; "
+          f"compiled kernels {'on' if _jit.available() else 'off'}; load average "
+          f"{', '.join(f'{x:.2f}' for x in os.getloadavg())}.")
     print()
     print("| workload | fusion | baseline | ratio / overhead | target |")
     print("|---|---|---|---|---|")

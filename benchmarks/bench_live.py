@@ -227,6 +227,14 @@ def _report(args: argparse.Namespace, summary, eng, log, compute, cpu) -> None:
     for label, x in rows:
         m, p, mx = _stats(x[np.isfinite(x)])
         print(f"| {label} | {m:.2f} | {p:.2f} | {mx:.2f} |")
+    by = np.array([f.by for f in summary.frames])[skip:]
+    for kind in ("data", "deadline"):
+        x = lat_ready[skip:][by == kind]
+        x = x[np.isfinite(x)]
+        if x.size:
+            m, p, mx = _stats(x)
+            print(f"| ready -> published, the {x.size} frames emitted by {kind} | {m:.2f} | {p:.2f} | "
+                  f"{mx:.2f} |")
     one = np.array([(w, c) for w, k, c in compute[skip:] if k == 1]).reshape(-1, 2)
     if one.size:
         m, p, mx = _stats(one[:, 0])
