@@ -4,7 +4,7 @@ The binary frame ``{a, b}`` is the application's hot path: every fused frame
 of a recording is one Dempster combination of a handful of masses with four
 values each. numpy does that in a few passes over column views, which on a
 100,000-frame batch is bound by the passes, not by the arithmetic; one
-compiled pass per source over a cache-sized block of rows is 2-5x faster
+compiled pass over the rows for all the masses is 3-4x faster
 (``benchmarks/bench_evidence.py``). That speed is what the benchmarks of the
 core ask for and vectorised numpy cannot reach, so the core uses numba for
 these kernels, and only for them: see ``docs/decisions.md``.
@@ -17,9 +17,11 @@ each other. The kernels are compiled on first use (not at ``import
 evidence``), without ``fastmath``, and cached on disk where numba finds a
 writable cache directory.
 
-Layout: masses enter as ``(L, C, 4)`` arrays (any strides), columns
-``[m(∅), m({a}), m({b}), m(Ω)]``; commonalities are ``(L, C, 3)`` or, with
-the total mass, ``(L, C, 4)``: ``[q({a}), q({b}), q(Ω), Σm]``.
+Layout: masses have the columns ``[m(∅), m({a}), m({b}), m(Ω)]``. Up to
+:data:`UNROLL` masses enter the one-pass kernels as a tuple of ``(rows, 4)``
+read-only C arrays; more go mass by mass through ``(L, C, 4)`` views (any
+strides) into commonalities ``(L, C, 3)`` or, with the total mass,
+``(L, C, 4)``: ``[q({a}), q({b}), q(Ω), Σm]``.
 """
 
 from __future__ import annotations
