@@ -343,6 +343,23 @@ def _product_q(k: dict[str, Any], arrays: Sequence[np.ndarray], q: np.ndarray, l
         k["q_times"](a[:, lo:hi], q)
 
 
+def _kernels_for(arrays: Sequence[np.ndarray]) -> dict[str, Any] | None:
+    """The kernels, if they are on and apply to ``arrays`` (see :func:`binary_combine`), else None."""
+    return _load() if _usable(arrays) else None
+
+
+def _blockwise(k: dict[str, Any], arrays: Sequence[np.ndarray], cols: int) -> Any:
+    """Blocks of :data:`BLOCK` rows: yields ``(lo, hi, q)``, ``q`` the block's commonality product ``(1, hi-lo, cols)``."""
+    flat = [_rows3(a) for a in arrays]
+    rows = flat[0].shape[1]
+    buf = np.empty((1, min(BLOCK, rows), cols))
+    for lo in range(0, rows, BLOCK):
+        hi = min(rows, lo + BLOCK)
+        q = buf[:, : hi - lo]
+        _product_q(k, flat, q, lo, hi)
+        yield lo, hi, q
+
+
 def _usable(arrays: Sequence[np.ndarray]) -> bool:
     first = arrays[0]
     if first.size < 4 * MIN_ROWS or len(arrays) < 2 or not ENABLED:   # the stream's frames: leave at once
@@ -359,31 +376,22 @@ def binary_combine(arrays: Sequence[np.ndarray], normalized: bool) -> tuple[np.n
     conjunctive rule); None where the kernels do not apply (numba absent or
     off, broadcasting shapes, fewer than :data:`MIN_ROWS` rows, one mass).
     """
-    if not _usable(arrays):
-        return None
-    k = _load()
+    k = _kernels_for(arrays)
     if k is None:
         return None
-    shape = arrays[0].shape
-    result = np.empty(shape)            # owns its data (the caller wraps it as it is)
+    result = np.empty(arrays[0].shape)  # owns its data (the caller wraps it as it is)
     if len(arrays) <= UNROLL:
         if normalized:
             return result, int(k["dempster_pass"](_tuple(arrays), result.reshape(-1, 4), _NO_ROWS))
         k["conjunctive_pass"](_tuple(arrays), result.reshape(-1, 4))
         return result, 0
-    flat = [_rows3(a) for a in arrays]
-    rows = flat[0].shape[1]
-    out = result.reshape(1, rows, 4)
-    q = np.empty((1, min(BLOCK, rows), 3 if normalized else 4))
+    out = result.reshape(1, -1, 4)
     bad = 0
-    for lo in range(0, rows, BLOCK):
-        hi = min(rows, lo + BLOCK)
-        qq = q[:, : hi - lo]
-        _product_q(k, flat, qq, lo, hi)
+    for lo, hi, q in _blockwise(k, arrays, 3 if normalized else 4):
         if normalized:
-            bad += k["to_dempster"](qq, out[:, lo:hi])
+            bad += k["to_dempster"](q, out[:, lo:hi])
         else:
-            k["to_conjunctive"](qq, out[:, lo:hi])
+            k["to_conjunctive"](q, out[:, lo:hi])
     return result, int(bad)
 
 
@@ -393,9 +401,7 @@ def binary_dempster_conflict(arrays: Sequence[np.ndarray]) -> tuple[np.ndarray, 
     ``bad`` counts the rows in total conflict (NaN in ``out``, K = 1 there).
     Up to :data:`UNROLL` masses only.
     """
-    if not _usable(arrays) or len(arrays) > UNROLL:
-        return None
-    k = _load()
+    k = _kernels_for(arrays) if len(arrays) <= UNROLL else None
     if k is None:
         return None
     shape = arrays[0].shape
@@ -407,25 +413,16 @@ def binary_dempster_conflict(arrays: Sequence[np.ndarray]) -> tuple[np.ndarray, 
 
 def binary_nonempty(arrays: Sequence[np.ndarray]) -> np.ndarray | None:
     """``Σ_{A≠∅} m(A)`` of the conjunctive combination (``1 - K``), batch shape; or None (see :func:`binary_combine`)."""
-    if not _usable(arrays):
-        return None
-    k = _load()
+    k = _kernels_for(arrays)
     if k is None:
         return None
-    shape = arrays[0].shape
-    result = np.empty(shape[:-1])
+    result = np.empty(arrays[0].shape[:-1])
     if len(arrays) <= UNROLL:
         k["nonempty_pass"](_tuple(arrays), result.reshape(-1))
         return result
-    flat = [_rows3(a) for a in arrays]
-    rows = flat[0].shape[1]
-    s = result.reshape(1, rows)
-    q = np.empty((1, min(BLOCK, rows), 3))
-    for lo in range(0, rows, BLOCK):
-        hi = min(rows, lo + BLOCK)
-        qq = q[:, : hi - lo]
-        _product_q(k, flat, qq, lo, hi)
-        k["to_nonempty"](qq, s[:, lo:hi])
+    s = result.reshape(1, -1)
+    for lo, hi, q in _blockwise(k, arrays, 3):
+        k["to_nonempty"](q, s[:, lo:hi])
     return result
 
 
