@@ -27,6 +27,7 @@ strides) into commonalities ``(L, C, 3)`` or, with the total mass,
 from __future__ import annotations
 
 import os
+import threading
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -54,6 +55,7 @@ BLOCK = 16384
 UNROLL = 8
 
 _kernels: dict[str, Any] | None = None
+_LOAD_LOCK = threading.Lock()
 
 
 def compile_kernel(func: Callable[..., Any]) -> tuple[Any, bool]:
@@ -296,9 +298,16 @@ def _recursion(qo, reset, prev, fused, conflict, alpha):  # pragma: no cover - c
 
 def _load() -> dict[str, Any] | None:
     """The compiled kernels, or None when numba is unavailable or switched off."""
-    global _kernels, ENABLED, literal_unroll, _row_q, _row_total
     if not ENABLED:
         return None
+    if _kernels is None:
+        with _LOAD_LOCK:  # one thread rebinds the helpers and builds the table; the others wait
+            return _load_once()
+    return _kernels
+
+
+def _load_once() -> dict[str, Any] | None:
+    global _kernels, ENABLED, literal_unroll, _row_q, _row_total
     if _kernels is None:
         try:
             import numba  # noqa: F401

@@ -284,3 +284,24 @@ def test_switch_and_lazy_import(env, expect):
                          env={**__import__("os").environ, "EVIDENCE_JIT": env})
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == expect
+
+
+def test_first_use_from_many_threads_at_once():
+    """The first calls of a process, from four threads together, all get the kernels and the same answer."""
+    code = ("import numpy as np, evidence as ev\n"
+            "from concurrent.futures import ThreadPoolExecutor\n"
+            "from evidence import _jit\n"
+            "f = ev.Frame(['a', 'b'])\n"
+            "rng = np.random.default_rng(0)\n"
+            "ms = [ev.Mass(f, np.concatenate([np.zeros((5000, 1)), rng.dirichlet([1, 1, 1], 5000)], -1))"
+            " for _ in range(3)]\n"
+            "with ThreadPoolExecutor(4) as pool:\n"
+            "    outs = list(pool.map(lambda _: ev.combine(ms).values, range(4)))\n"
+            "assert _jit.available()\n"
+            "_jit.ENABLED = False\n"
+            "ref = ev.combine(ms).values\n"
+            "assert all(np.array_equal(o, ref) for o in outs)\n"
+            "print('ok')\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "ok"
