@@ -454,7 +454,9 @@ def test_live_over_loopback_equals_replay_and_its_record_replays_the_same(world,
 
 def test_a_sensor_killed_and_restarted_shows_the_dropout_and_recovers(world):
     sfx = unique_suffix()
-    summary, log, _ = _session(world, sfx, dropout="kinect:intervals=2-4", speed=3.0,
+    # speed 2, not faster: liblsl re-resolves a restarted outlet in 1.2-1.6 s of real time here
+    # (sometimes more under load), and the session must leave it that long after the restart
+    summary, log, _ = _session(world, sfx, dropout="kinect:intervals=2-4", speed=2.0,
                                grace=0.3, timeout=0.4)
     assert [e[2] for e in log.events] == ["closed"] * 3 + ["opened"] * 3
     frames = summary.frames
