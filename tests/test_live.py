@@ -426,11 +426,20 @@ def test_live_over_loopback_equals_replay_and_its_record_replays_the_same(world,
 
     sfx = unique_suffix()
     # a generous grace and timeout (session seconds; a quarter of that in real time at 4x):
-    # a simulator thread starved by a loaded machine must not make samples late here
+    # a simulator thread starved by a loaded machine must not make samples late here. The
+    # session's last frames have no next sample to complete them and go out by the deadline;
+    # with a grace of 2 s (0.5 s real) a simulator starved under load (two busy loops beside
+    # the test) had not pushed their last samples yet in 2 runs of 8, and the session, done,
+    # never saw them (not late: unseen), so those frames differed from the replay by 2e-5.
+    # 6 s (1.5 s real): 10 of 10 runs under the same load passed.
     summary, log, got = _session(world, sfx, record=tmp_path / "live_recording.xdf",
-                                 consumer=True, grace=2.0, timeout=2.0)
+                                 consumer=True, grace=6.0, timeout=6.0)
     assert summary.n_frames == 240 and [f.index for f in summary.frames] == list(range(240))
     assert sum(summary.late.values()) == 0, summary.late
+    differ = np.flatnonzero(~np.isclose(_bel(summary.frames), replayed.belief["requesting"], rtol=0,
+                                        atol=1e-9))
+    assert not differ.size, (f"frames {differ.tolist()} differ from the replay; emitted by "
+                             f"{[summary.frames[i].by for i in differ]}")
     np.testing.assert_allclose(_bel(summary.frames), replayed.belief["requesting"], atol=1e-9)
     np.testing.assert_allclose([f.conflict for f in summary.frames], replayed.conflict,
                                atol=1e-9)
