@@ -13,7 +13,9 @@ Per frame ``k`` (end ``e_k``) three latencies, in milliseconds:
 ``ready -> published``
     From the moment the frame could go out under the emission policy (the push
     of the sample that completed it: the first sample stamped at or after
-    ``e_k`` of the last holding stream; or ``e_k + grace`` if that came later)
+    ``e_k`` of the last holding stream, for the slow 2 Hz stream at or after
+    ``e_k`` less its look-ahead, as the engine counts it; or ``e_k + grace``
+    if that came later)
     to its publication. What this system adds: transport of that sample,
     polling, framing, features, LSTMs, fusion, outlet. Target p99 < 10 ms.
 ``last sample -> published``
@@ -178,6 +180,7 @@ def main() -> None:
 
 def _report(args: argparse.Namespace, summary, eng, log, compute, cpu) -> None:
     from earlyturn.data.channels import STREAMS
+    from earlyturn.live import lookahead
 
     names = [str(n) for n in log["streams"]]
     t0, rate = float(eng.start), float(eng.rate)
@@ -188,15 +191,17 @@ def _report(args: argparse.Namespace, summary, eng, log, compute, cpu) -> None:
     ready = np.full(n, -np.inf)
     last_in = np.full(n, -np.inf)
     for j, name in enumerate(names):
-        if "slow" in STREAMS[name].kinds:
-            continue
         sel = log["stream"] == j
         first, last, pushed = log["first"][sel], log["last"][sel], log["pushed"][sel]
-        # the push that completes frame k for this stream: first with a sample >= e_k
-        pos = np.searchsorted(last, ends, side="left")
+        # the push that completes frame k for this stream under the engine's rule: the first
+        # with a sample >= e_k, or, for the slow stream, >= e_k - its look-ahead (it holds
+        # only the frame its next sample is due in: earlyturn.live.lookahead)
+        pos = np.searchsorted(last, ends - lookahead(STREAMS[name]), side="left")
         ok = pos < len(last)
         done = np.where(ok, pushed[np.minimum(pos, len(last) - 1)], np.inf)
         ready = np.maximum(ready, done)
+        if "slow" in STREAMS[name].kinds:
+            continue  # a 2 Hz value held across frames is not "the last sample inside" one
         # the last push with a sample inside frame k (first stamp < e_k)
         q = np.searchsorted(first, ends, side="left") - 1
         has = (q >= 0) & (last[np.maximum(q, 0)] >= ends - 1 / rate)

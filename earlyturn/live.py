@@ -479,15 +479,23 @@ class LiveFrame:
                 f"{', dropped ' + '+'.join(gone) if gone else ''})")
 
 
+#: A slow stream's next sample is not due before this fraction of its period after its
+#: last one (10 % margin for jitter): its data counts as complete up to there.
+SLOW_LOOKAHEAD = 0.9
+
+
+def lookahead(spec: StreamSpec) -> float:
+    """How far past its last sample a stream's data is known complete (s): 0 but for slow streams."""
+    return SLOW_LOOKAHEAD / spec.srate if "slow" in spec.kinds else 0.0
+
+
 class _Feed:
     __slots__ = ("spec", "lookahead", "last_ts", "last_seen", "non_monotonic", "invalid",
                  "samples")
 
     def __init__(self, spec: StreamSpec) -> None:
         self.spec = spec
-        # how far past its last sample a stream's data is known complete: a slow stream's
-        # next sample is not due before 0.9 of its period (10 % margin for jitter)
-        self.lookahead = 0.9 / spec.srate if "slow" in spec.kinds else 0.0
+        self.lookahead = lookahead(spec)
         self.last_ts = -np.inf       # highest timestamp received
         self.last_seen = -np.inf     # session-clock time of the last chunk
         self.non_monotonic = 0
