@@ -948,9 +948,10 @@ class Fusion:
 
     def _run_scan(self, vals: dict[str, np.ndarray], own: dict[str, np.ndarray], mask: np.ndarray,
                   initial: Mass | None, alpha: float) -> np.ndarray:
-        """Discounted recursion into a Dempster output, as a parallel prefix product.
+        """Discounted recursion into a Dempster output: the compiled stream loop, or a parallel prefix product.
 
-        With ``P`` the normalised commonalities of the non-empty subsets of
+        On the binary frame with the kernels of :mod:`evidence._jit` it runs
+        frame by frame as the stream does. Otherwise (:meth:`_scan`): with ``P`` the normalised commonalities of the non-empty subsets of
         ``fused_{t-1}`` and ``o_t`` those of the other inputs combined, the
         discounted previous mass has ``q = α P + (1 − α)`` and Dempster's rule
         gives ``U_t ∝ o_t ⊙ (α P + (1 − α))``. The normaliser of ``P`` is the
@@ -966,14 +967,13 @@ class Fusion:
         others.remove(r)
         keys = [f"discount:{o}" if o in self._names else o for o in others]
         shape = mask.shape[:-1]
-        T = shape[-1]
         size = self.frame.size
         if size == 4 and int(np.prod(shape, dtype=np.int64)) >= _jit.MIN_ROWS and _jit.available():
             # binary frame: the stream's own recursion, frame by frame, compiled (evidence._jit)
             fused = np.empty(shape + (size,))
-            prev = np.array(np.broadcast_to(_vacuous_values((), size) if initial is None else initial.values,
-                                            shape[:-1] + (size,)))
-            if _jit.binary_recursion([vals[key] for key in keys], mask[..., j], prev, fused, None, alpha):
+            carry = np.array(np.broadcast_to(_vacuous_values((), size) if initial is None else initial.values,
+                                             shape[:-1] + (size,)))
+            if _jit.binary_recursion([vals[key] for key in keys], mask[..., j], carry, fused, None, alpha):
                 self._raise_total_conflict(np.isnan(fused[..., -1]), 0)
         else:
             fused = self._scan(vals, keys, mask[..., j], initial, alpha)
@@ -1394,12 +1394,7 @@ class Fusion:
 
     def _raise_total_conflict(self, where: np.ndarray, c0: int) -> None:
         """TotalConflictError for the frames ``where`` ``(*lead, C)`` of the block starting at ``c0``."""
-        names = self._inputs(self._output)
-        pos = [tuple(int(i) for i in p[:-1]) + (int(p[-1]) + c0,) for p in np.argwhere(where)]
-        raise TotalConflictError(
-            f"Fusion.run: total conflict (K = 1) between {', '.join(names)} at (*lead, t) = "
-            f"{', '.join(map(str, pos[:10]))}{' ...' if len(pos) > 10 else ''}: Dempster's "
-            "rule is undefined there.", positions=pos, sources=names)
+        _raise_node_conflict(where, self._inputs(self._output), "Fusion.run", c0)
 
     def _others_q(self, arrays: list[np.ndarray], lead: tuple[int, ...], C: int, ws: _Workspace) -> np.ndarray:
         """Product of the commonalities of ``arrays`` ``(*lead, C, 2**n)`` for ``A ≠ ∅``, subset-major ``(*lead, 2**n - 1, C)``."""
