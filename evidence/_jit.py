@@ -4,7 +4,7 @@ The binary frame ``{a, b}`` is the application's hot path: every fused frame
 of a recording is one Dempster combination of a handful of masses with four
 values each. numpy does that in a few passes over column views, which on a
 100,000-frame batch is bound by the passes, not by the arithmetic; one
-compiled pass over the rows for all the masses is 3-4x faster
+compiled pass over the rows for all the masses is 2.6-3.4x faster
 (``benchmarks/bench_evidence.py``). That speed is what the benchmarks of the
 core ask for and vectorised numpy cannot reach, so the core uses numba for
 these kernels, and only for them: see ``docs/decisions.md``.
