@@ -119,17 +119,18 @@ def _dense_from_focal(masks: np.ndarray, vals: np.ndarray, size: int) -> np.ndar
 BINARY_BLOCK = 16384
 
 
-def _binary_blocked(arrays: Sequence[np.ndarray], normalized: bool) -> np.ndarray | None:
+def _binary_blocked(arrays: Sequence[np.ndarray], normalized: bool) -> tuple[np.ndarray, bool] | None:
     """Conjunctive (or Dempster) combination on a binary frame, block by block.
 
     Uses the compiled kernels of :mod:`evidence._jit` where they apply, else
     numpy in cache-sized blocks. Returns the combined values (Dempster rows
-    with a zero non-empty mass are NaN), or None where neither applies:
-    unequal (broadcasting) shapes, or too few rows to be worth blocking.
+    with a zero non-empty mass are NaN) and whether there are any such rows,
+    or None where neither applies: unequal (broadcasting) shapes, or too few
+    rows to be worth blocking.
     """
     compiled = _jit.binary_combine(arrays, normalized)
     if compiled is not None:
-        return compiled[0]          # total conflict: NaN rows, as below
+        return compiled[0], compiled[1] > 0   # total conflict: NaN rows, as below
     shape = arrays[0].shape
     rows = math.prod(shape[:-1])
     block = BINARY_BLOCK
@@ -157,14 +158,16 @@ def _binary_blocked(arrays: Sequence[np.ndarray], normalized: bool) -> np.ndarra
                 ss = s[start:stop]
                 np.matmul(qq, _BIN_S, out=ss)
                 o /= ss[:, None]
+    total = False
     if normalized:
         out[:, 0] = 0.0
         zero = s <= 0
-        if zero.any():
+        total = bool(zero.any())
+        if total:
             out[zero] = np.nan
     else:
         np.maximum(out[:, 0], 0.0, out=out[:, 0])
-    return out.reshape(shape)
+    return out.reshape(shape), total
 
 
 def _conjunctive(arrays: Sequence[np.ndarray]) -> np.ndarray:
@@ -183,8 +186,8 @@ def conjunctive_values(arrays: Sequence[np.ndarray]) -> np.ndarray:
     """Smets's unnormalised conjunctive rule: ``q = Π q_j``; ``m(∅)`` is the conflict K."""
     if len(arrays) == 1:
         return np.array(arrays[0], dtype=np.float64)
-    out = _binary_blocked(arrays, normalized=False) if _n_of(arrays) == 2 else None
-    return _conjunctive(arrays) if out is None else out
+    blocked = _binary_blocked(arrays, normalized=False) if _n_of(arrays) == 2 else None
+    return _conjunctive(arrays) if blocked is None else blocked[0]
 
 
 def _dempster(arrays: Sequence[np.ndarray], on_total_conflict: str,
@@ -214,13 +217,13 @@ def dempster_values(arrays: Sequence[np.ndarray], *, on_total_conflict: str = "r
     if on_total_conflict not in ("raise", "nan"):
         _check_total(np.ones(()), on_total_conflict, what)      # raises, naming the option
     blocked = len(arrays) > 1 and _n_of(arrays) == 2
-    out = _binary_blocked(arrays, normalized=True) if blocked else None
-    if out is None:
+    done = _binary_blocked(arrays, normalized=True) if blocked else None
+    if done is None:
         return _dempster(arrays, on_total_conflict, sources)
-    if on_total_conflict == "raise":
-        bad = np.isnan(out[..., -1])       # only total conflict makes NaN from valid masses
-        if bad.any():
-            _check_total(np.where(bad, 0.0, 1.0), "raise", what, sources)
+    out, total = done
+    if total and on_total_conflict == "raise":
+        bad = np.isnan(out[..., -1])       # the rows in total conflict, for the message
+        _check_total(np.where(bad, 0.0, 1.0), "raise", what, sources)
     return out
 
 

@@ -305,3 +305,22 @@ def test_first_use_from_many_threads_at_once():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "ok"
+
+
+@pytest.mark.parametrize("kernels", [True, False], ids=["compiled", "numpy-blocked"])
+def test_large_batch_total_conflict_is_found_on_both_blocked_routes(kernels, monkeypatch):
+    """Past 2 x BINARY_BLOCK rows the numpy route is blocked too; each reports its own total conflict."""
+    from evidence._rules import BINARY_BLOCK
+    monkeypatch.setattr(_jit, "ENABLED", kernels and _jit.available())
+    rows = 2 * BINARY_BLOCK + 123
+    a = np.tile([0.0, 0.6, 0.1, 0.3], (rows, 1))
+    b = np.tile([0.0, 0.2, 0.5, 0.3], (rows, 1))
+    a[rows - 5], b[rows - 5] = [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]
+    ms = [ev.Mass(F2, a), ev.Mass(F2, b)]
+    with pytest.raises(ev.TotalConflictError) as info:
+        ev.combine(ms, names=["myo", "epoc"])
+    assert list(info.value.positions) == [(rows - 5,)]
+    out = ev.combine(ms, on_total_conflict="nan").values
+    assert np.isnan(out[rows - 5]).all() and not np.isnan(np.delete(out, rows - 5, axis=0)).any()
+    clean = [ev.Mass(F2, np.delete(a, rows - 5, axis=0)), ev.Mass(F2, np.delete(b, rows - 5, axis=0))]
+    np.testing.assert_allclose(ev.combine(clean).values, out[np.arange(rows) != rows - 5], atol=1e-15)
