@@ -54,8 +54,12 @@ import time  # noqa: E402
 import numpy as np  # noqa: E402
 
 
-def _prepare(work: Path, seed: int) -> tuple[Path, Path]:
-    """Simulate 2 subjects, fit the paper's fusion (test budget), return (models, recording)."""
+def prepare(work: Path, seed: int) -> tuple[Path, Path]:
+    """Simulate 2 subjects, fit the paper's fusion (test budget), return (models, recording).
+
+    The paper's fusion (``fusion_paper``) is the rule-based model that live streams; the
+    learned ``fusion`` is refused by the live engine. ``soak_live.py`` uses this too.
+    """
     from earlyturn.configs import budget, get_config
     from earlyturn.data.segment import segment_dataset
     from earlyturn.data.simulator import simulate
@@ -64,7 +68,7 @@ def _prepare(work: Path, seed: int) -> tuple[Path, Path]:
 
     ds = simulate(work / "ds", subjects=2, trials=1, seed=seed)
     seg = Segments.load(segment_dataset(ds, work / "segments.npz"))
-    FusionModel(budget(get_config("fusion"), "test")).fit(seg).save(work / "models")
+    FusionModel(budget(get_config("fusion_paper"), "test")).fit(seg).save(work / "models")
     return work / "models", sorted((ds / "sub-01").glob("**/*.xdf"))[0]
 
 
@@ -135,7 +139,7 @@ def main() -> None:
     try:
         if args.models is None or args.recording is None:
             t = time.perf_counter()
-            models, recording = _prepare(work, args.seed)
+            models, recording = prepare(work, args.seed)
             print(f"prepared models and recording in {time.perf_counter() - t:.1f} s")
         else:
             models, recording = args.models, args.recording

@@ -41,3 +41,65 @@ def test_evidence_benchmark_runs_quick(tmp_path):
         for kind in ("pre-validated", "validation included"):
             assert f"{mode} | torchbelief / earlyturn ({kind}) |" in table
     assert "numpy routes (EVIDENCE_JIT=0)" in text
+
+
+def _soak_module():
+    spec = importlib.util.spec_from_file_location("soak_live", BENCH / "soak_live.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules.setdefault("soak_live", mod)  # dataclasses look their module up there
+    spec.loader.exec_module(sys.modules["soak_live"])
+    return sys.modules["soak_live"]
+
+
+def test_soak_schedule_is_seeded_cycles_the_kinds_and_leaves_time_to_recover():
+    soak = _soak_module()
+    sensors = ("myo", "epoc", "kinect")
+    a = soak.schedule(1800.0, 3, sensors)
+    assert a == soak.schedule(1800.0, 3, sensors) and a != soak.schedule(1800.0, 4, sensors)
+    assert a[0].start == 20.0 and a[-1].end <= 1800.0 - 10.0
+    assert all(f.end + 6.0 <= g.start for f, g in zip(a, a[1:]))  # one at a time
+    for i in range(0, len(a) - 3, 4):  # every round has each kind once
+        assert sorted(f.kind for f in a[i:i + 4]) == sorted(soak.KINDS)
+    assert all((f.shift > 0) == (f.kind == "jump_forward") for f in a if "jump" in f.kind)
+    assert {f.sensor for f in a} == set(sensors)
+
+
+def test_soak_injector_stalls_restarts_and_shifts_only_the_faulted_sensor():
+    soak = _soak_module()
+
+    class Sim:
+        names = ("Myo-EMG", "Myo-IMU", "Kinect-Body")
+
+        def __init__(self):
+            self.open = set(self.names)
+
+        def set_open(self, name, up):
+            (self.open.add if up else self.open.discard)(name)
+
+    sim = Sim()
+    inj = soak.Injector(sim, [soak.Fault("stall", "myo", 1.0, 1.0),
+                              soak.Fault("restart", "myo", 3.0, 1.0),
+                              soak.Fault("jump_backward", "kinect", 5.0, 1.0, -2.5)])
+    assert inj("Myo-EMG", 0.5) == 0.0
+    assert inj("Myo-EMG", 1.5) is None and inj("Kinect-Body", 1.6) == 0.0
+    assert inj("Myo-IMU", 3.1) is None and sim.open == {"Kinect-Body"}
+    assert inj("Kinect-Body", 3.5) == 0.0
+    assert inj("Myo-EMG", 4.2) == 0.0 and sim.open == set(Sim.names)  # reopened at its end
+    assert inj("Kinect-Body", 5.5) == -2.5 and inj("Myo-EMG", 5.6) == 0.0
+    assert inj("Kinect-Body", 6.0) == 0.0
+
+
+def test_soak_live_runs_a_short_session_with_faults_and_writes_its_results(tmp_path):
+    """About 25 s: 9 s of live fusion (``earlyturn live`` in its own process) with faults."""
+    import json
+
+    _run("soak_live.py", "--minutes", "0.15", "--sample-every", "1", "--lead", "8",
+         "--out", str(tmp_path))
+    r = json.loads((tmp_path / "soak_live.json").read_text())
+    assert r["live_exit_status"] == 0 and r["live_summary"]["frames"] == 180
+    assert r["frames"]["expected"] == 180 and r["frames"]["received"] > 150
+    assert r["faults"]["n"] >= 1 and len(r["faults"]["each"]) == r["faults"]["n"]
+    assert r["latency_ms"]["all"]["n"] > 100 and r["rss"]["samples"]
+    assert r["rss"]["judged"] is False and r["verdicts"]["memory flat"] is None
+    md = (tmp_path / "soak_live.md").read_text()
+    assert md.startswith("# Soak") and "2 cores shared" in md and "MiB/hour" in md

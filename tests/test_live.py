@@ -623,6 +623,39 @@ def test_stream_sim_loops_on_with_increasing_stamps_and_withholds_dropped_frames
     assert kinds == ([] if mode == "stall" else ["closed", "opened"])
 
 
+def test_stream_sim_faults_hook_withholds_shifts_and_restarts_outlets(world):
+    """``play(faults=...)``: None withholds a push, a number shifts its stamps, and the hook
+    may close and reopen outlets (``set_open``) as the soak's restarts do."""
+    from earlyturn.live import StreamSim, load_for_streaming
+
+    rec = load_for_streaming(world["recording"])
+    sim = StreamSim(rec, speed=200.0, suffix=unique_suffix(), lead=0.0, mode="stall")
+    calls = []
+
+    def faults(name, t):
+        calls.append(t)
+        if name == "Myo-EMG" and 2.0 <= t < 3.0:
+            return None
+        if name == "Kinect-Audio":
+            sim.set_open(name, not 6.0 <= t < 7.0)  # closed for a second, then back
+            return 0.0
+        return 100.0 if name == "Kinect-Face" and 4.0 <= t < 5.0 else 0.0
+
+    try:
+        log = sim.play(duration=CROP, faults=faults)
+    finally:
+        sim.close()
+    assert np.all(np.diff(calls) >= 0)  # asked in time order
+    rel = log.last - log.session_start
+    j = {n: i for i, n in enumerate(log.streams)}
+    emg, face = rel[log.stream == j["Myo-EMG"]], rel[log.stream == j["Kinect-Face"]]
+    audio = rel[log.stream == j["Kinect-Audio"]]
+    assert not ((emg >= 2.0) & (emg < 2.99)).any() and ((emg >= 3.0) & (emg < 4.0)).any()
+    assert ((face >= 104.0) & (face < 105.0)).any() and not ((face >= 4.03) & (face < 5.0)).any()
+    assert not ((audio >= 6.04) & (audio < 7.0)).any() and (audio >= 7.04).any()
+    assert 0.8 * 230 <= log.dropped <= 232  # a second of EMG (200 Hz) and of audio (30 Hz)
+
+
 # ----------------------------------------------------------------------------- the CLI
 
 def test_cli_verbs_are_registered_and_fail_clearly(world, tmp_path):

@@ -27,6 +27,13 @@ nothing of that sensor is pushed. With ``mode="disconnect"`` (default) the
 sensor's outlets are also closed when its dropout begins and opened again, with
 the same source ids, when it ends (a device that goes away and comes back);
 with ``mode="stall"`` they stay open and just go quiet.
+
+Faults
+------
+``play(faults=...)`` takes a callable that :meth:`StreamSim.play` asks before
+every push: it may withhold the push (a stall), shift its timestamps (a clock
+jump) and close or reopen a stream's outlet with :meth:`StreamSim.set_open`
+(a restart). ``benchmarks/soak_live.py`` injects its seeded schedule this way.
 """
 
 from __future__ import annotations
@@ -34,7 +41,7 @@ from __future__ import annotations
 import os
 import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -227,7 +234,8 @@ class StreamSim:
         """Close every outlet."""
         self._outlets.clear()
 
-    def play(self, stop: threading.Event | None = None, duration: float | None = None) -> SimLog:
+    def play(self, stop: threading.Event | None = None, duration: float | None = None,
+             faults: Callable[[str, float], float | None] | None = None) -> SimLog:
         """Push the recording (once, or on and on with ``loop`` until ``stop`` or ``duration``).
 
         Parameters
@@ -235,6 +243,13 @@ class StreamSim:
         stop : threading.Event, optional
         duration : float, optional
             Session seconds to play at most.
+        faults : callable, optional
+            ``faults(stream, t)``, called before each push with the session
+            seconds ``t`` of its last sample (after the wait for its time):
+            ``None`` withholds the push (counted in ``dropped``), a number
+            shifts its timestamps by that many seconds (0: as recorded). It may
+            call :meth:`set_open` to close or reopen outlets; a push to a
+            closed outlet is withheld.
 
         Returns
         -------
@@ -284,10 +299,15 @@ class StreamSim:
                 if self.mode == "disconnect":
                     self._connect(name, not bool(gone[-1]), t_sess, events)
                 keep = ~gone
-                withheld += int(gone.sum())
+                shift = 0.0
+                if faults is not None:
+                    shift = faults(name, t_sess)
+                    if shift is None or name not in self._outlets:
+                        keep[:] = False
+                withheld += int((~keep).sum())
                 if not keep.any() or name not in self._outlets:
                     continue
-                ts = (t0 + offset + rel[keep]).tolist()
+                ts = (t0 + offset + float(shift) + rel[keep]).tolist()
                 self._outlets[name].push_chunk(np.ascontiguousarray(s.values[idx][keep],
                                                                     dtype=np.float32), ts)
                 log_p.append(pylsl.local_clock())
@@ -301,13 +321,23 @@ class StreamSim:
         return SimLog(t0, speed, self.names, np.asarray(log_s, dtype=np.int64),
                       np.asarray(log_f), np.asarray(log_l), np.asarray(log_p), withheld, events)
 
-    def _connect(self, name: str, up: bool, t: float, events: list) -> None:
+    def set_open(self, name: str, up: bool) -> bool:
+        """Open (``up``) or close the outlet of stream ``name``; whether that changed anything.
+
+        A reopened outlet has the header and source id it had (a device that
+        restarts): LSL's recovery in the consumers' inlets picks it up again.
+        """
         if up and name not in self._outlets:
             self._outlets[name] = self.pylsl.StreamOutlet(self._infos[name])
-            events.append((t, name, "opened"))
-        elif not up and name in self._outlets:
+            return True
+        if not up and name in self._outlets:
             del self._outlets[name]
-            events.append((t, name, "closed"))
+            return True
+        return False
+
+    def _connect(self, name: str, up: bool, t: float, events: list) -> None:
+        if self.set_open(name, up):
+            events.append((t, name, "opened" if up else "closed"))
 
 
 def stream_recording(source: Any, *, wait: float = 10.0, stop: threading.Event | None = None,
