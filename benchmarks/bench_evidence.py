@@ -305,15 +305,15 @@ def main(argv: list[str] | None = None) -> int:
         t = race({
             # a fresh Mass per call: a Mass caches its implicability, which
             # would otherwise make every call after the first free
-            "ours": lambda: (lambda mm: (mm.bel(), mm.pl()))(ev.Mass(frame, x, validate=False)),
+            "ours": lambda: (lambda mm: (mm.belief(), mm.plausibility()))(ev.Mass(frame, x, validate=False)),
             "torch": lambda: (tb.belief(tx, fr), tb.plausibility(tx, fr)),
             "numpy": lambda: numpy_bel_pl(x),
         }, repeat * (6 if not batch else 2), number)
         t_o, t_t, t_n = t["ours"], t["torch"], t["numpy"]
-        row(w3, "earlyturn m.bel(), m.pl() (fresh Mass each call)", t_o)
+        row(w3, "earlyturn m.belief(), m.plausibility() (fresh Mass each call)", t_o)
         row(w3, "torchbelief belief, plausibility", t_t)
         row(w3, "plain numpy FMT (one transform for both)", t_n)
-        bo, po = m.bel(), m.pl()
+        bo, po = m.belief(), m.plausibility()
         np.testing.assert_allclose(bo, tb.belief(tx, fr).numpy(), atol=1e-12)
         np.testing.assert_allclose(po, tb.plausibility(tx, fr).numpy(), atol=1e-12)
         ratios.append((w3, "torchbelief / earlyturn", t_t / t_o, "> 1"))

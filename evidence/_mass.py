@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from evidence import _fmt
+from evidence._deprecation import warn_renamed
 from evidence._frame import Frame, SubsetLike
 from evidence.exceptions import (
     FrameMismatchError,
@@ -213,7 +214,7 @@ class Mass:
     m({requesting}=0.62, Ω=0.38)
     >>> m.values
     array([0.  , 0.  , 0.62, 0.38])
-    >>> float(m.bel("requesting")), float(m.pl("operating"))
+    >>> float(m.belief("requesting")), float(m.plausibility("operating"))
     (0.62, 0.38)
     >>> batch = Mass(f, [[0, 0.1, 0.5, 0.4], [0, 0.7, 0.0, 0.3]])
     >>> batch
@@ -481,8 +482,8 @@ class Mass:
         return cls._wrap(frame, values)
 
     @classmethod
-    def from_bel(cls, frame: Frame, bel: Any) -> Mass:
-        """The mass whose belief function is ``bel`` (every subset, ``bel(∅) = 0``).
+    def from_belief(cls, frame: Frame, belief: Any) -> Mass:
+        """The mass whose belief function is ``belief`` (every subset, ``bel(∅) = 0``).
 
         ``m`` is the Möbius inverse of ``bel`` on the non-empty subsets and
         ``m(∅) = 1 - bel(Ω)``, so unnormalised belief functions round-trip.
@@ -491,37 +492,55 @@ class Mass:
         --------
         >>> from evidence import Frame, Mass
         >>> m = Mass.from_dict(Frame(["a", "b"]), {"a": 0.5, ("a", "b"): 0.5})
-        >>> Mass.from_bel(m.frame, m.bel())
+        >>> Mass.from_belief(m.frame, m.belief())
         m({a}=0.5, Ω=0.5)
         """
-        b = _function_array(frame, bel, "bel", "Mass.from_bel")
+        b = _function_array(frame, belief, "belief", "Mass.from_belief")
         if np.any(np.abs(b[..., 0]) > SUM_TOL):
-            raise InvalidMassError(f"Mass.from_bel: bel(∅) must be 0. Got {b[..., 0]!r}.")
+            raise InvalidMassError(f"Mass.from_belief: bel(∅) must be 0. Got {b[..., 0]!r}.")
         b[..., 0] = 0.0
         m = _fmt.mobius_sub(b)
         m[..., 0] = 1.0 - b[..., frame.full]
         m = _snap(m, 1.0, len(frame), clip=False)
-        return cls._wrap(frame, validate_values(m, frame, "Mass.from_bel", "bel"))
+        return cls._wrap(frame, validate_values(m, frame, "Mass.from_belief", "belief"))
 
     @classmethod
-    def from_pl(cls, frame: Frame, pl: Any) -> Mass:
-        """The mass whose plausibility function is ``pl`` (every subset, ``pl(∅) = 0``).
+    def from_plausibility(cls, frame: Frame, plausibility: Any) -> Mass:
+        """The mass whose plausibility function is ``plausibility`` (every subset, ``pl(∅) = 0``).
 
         Uses ``b(A) = 1 - pl(Ā)`` (implicability) and its Möbius inverse.
         """
-        p = _function_array(frame, pl, "pl", "Mass.from_pl")
+        p = _function_array(frame, plausibility, "plausibility", "Mass.from_plausibility")
         if np.any(np.abs(p[..., 0]) > SUM_TOL):
-            raise InvalidMassError(f"Mass.from_pl: pl(∅) must be 0. Got {p[..., 0]!r}.")
+            raise InvalidMassError(f"Mass.from_plausibility: pl(∅) must be 0. Got {p[..., 0]!r}.")
         b = 1.0 - p[..., ::-1]           # index full - A is the complement of A
         m = _snap(_fmt.mobius_sub(b), 1.0, len(frame), clip=False)
-        return cls._wrap(frame, validate_values(m, frame, "Mass.from_pl", "pl"))
+        return cls._wrap(frame, validate_values(m, frame, "Mass.from_plausibility", "plausibility"))
+
+    @classmethod
+    def from_commonality(cls, frame: Frame, commonality: Any) -> Mass:
+        """The mass whose commonality function is ``commonality`` (every subset, ``q(∅) = 1``)."""
+        qq = _function_array(frame, commonality, "commonality", "Mass.from_commonality")
+        m = _snap(_fmt.mobius_sup(qq), np.abs(qq), len(frame), clip=False)
+        return cls._wrap(frame, validate_values(m, frame, "Mass.from_commonality", "commonality"))
+
+    @classmethod
+    def from_bel(cls, frame: Frame, bel: Any) -> Mass:
+        """Deprecated alias of :meth:`from_belief` (warns, then calls it)."""
+        warn_renamed("Mass.from_bel()", "Mass.from_belief()")
+        return cls.from_belief(frame, bel)
+
+    @classmethod
+    def from_pl(cls, frame: Frame, pl: Any) -> Mass:
+        """Deprecated alias of :meth:`from_plausibility` (warns, then calls it)."""
+        warn_renamed("Mass.from_pl()", "Mass.from_plausibility()")
+        return cls.from_plausibility(frame, pl)
 
     @classmethod
     def from_q(cls, frame: Frame, q: Any) -> Mass:
-        """The mass whose commonality function is ``q`` (every subset, ``q(∅) = 1``)."""
-        qq = _function_array(frame, q, "q", "Mass.from_q")
-        m = _snap(_fmt.mobius_sup(qq), np.abs(qq), len(frame), clip=False)
-        return cls._wrap(frame, validate_values(m, frame, "Mass.from_q", "q"))
+        """Deprecated alias of :meth:`from_commonality` (warns, then calls it)."""
+        warn_renamed("Mass.from_q()", "Mass.from_commonality()")
+        return cls.from_commonality(frame, q)
 
     @staticmethod
     def stack(masses: Sequence[Mass], axis: int = 0) -> Mass:
@@ -551,7 +570,7 @@ class Mass:
             return np.flatnonzero((idx & a) != 0)
         return np.flatnonzero((idx & a) == a)
 
-    def bel(self, subset: SubsetLike = None) -> np.ndarray:
+    def belief(self, subset: SubsetLike = None) -> np.ndarray:
         """Belief ``bel(A) = Σ_{∅ ≠ B ⊆ A} m(B)``.
 
         Parameters
@@ -569,25 +588,40 @@ class Mass:
             return self._implicability() - self._values[..., :1]
         return self._values[..., self._sel(subset, "bel")].sum(axis=-1)
 
-    def pl(self, subset: SubsetLike = None) -> np.ndarray:
-        """Plausibility ``pl(A) = Σ_{B ∩ A ≠ ∅} m(B)`` (shapes as :meth:`bel`)."""
+    def plausibility(self, subset: SubsetLike = None) -> np.ndarray:
+        """Plausibility ``pl(A) = Σ_{B ∩ A ≠ ∅} m(B)`` (shapes as :meth:`belief`)."""
         if subset is None:
             b = self._implicability()
             return b[..., -1:] - b[..., ::-1]
         return self._values[..., self._sel(subset, "pl")].sum(axis=-1)
 
-    def q(self, subset: SubsetLike = None) -> np.ndarray:
-        """Commonality ``q(A) = Σ_{B ⊇ A} m(B)`` (shapes as :meth:`bel`)."""
+    def commonality(self, subset: SubsetLike = None) -> np.ndarray:
+        """Commonality ``q(A) = Σ_{B ⊇ A} m(B)`` (shapes as :meth:`belief`)."""
         if subset is None:
             return _fmt.zeta_sup(self._values)
         return self._values[..., self._sel(subset, "q")].sum(axis=-1)
+
+    def bel(self, subset: SubsetLike = None) -> np.ndarray:
+        """Deprecated alias of :meth:`belief` (warns, then calls it)."""
+        warn_renamed("Mass.bel()", "Mass.belief()")
+        return self.belief(subset)
+
+    def pl(self, subset: SubsetLike = None) -> np.ndarray:
+        """Deprecated alias of :meth:`plausibility` (warns, then calls it)."""
+        warn_renamed("Mass.pl()", "Mass.plausibility()")
+        return self.plausibility(subset)
+
+    def q(self, subset: SubsetLike = None) -> np.ndarray:
+        """Deprecated alias of :meth:`commonality` (warns, then calls it)."""
+        warn_renamed("Mass.q()", "Mass.commonality()")
+        return self.commonality(subset)
 
     def implicability(self) -> np.ndarray:
         """``b(A) = Σ_{B ⊆ A} m(B) = bel(A) + m(∅)`` of every subset, ``batch_shape + (2**n,)``."""
         return self._implicability().copy()
 
     def _implicability(self) -> np.ndarray:
-        """The implicability, computed once per mass (bel and pl both derive from it)."""
+        """The implicability, computed once per mass (belief and plausibility both derive from it)."""
         b = self._cache.get("b")
         if b is None:
             b = _fmt.zeta_sub(self._values)

@@ -12,7 +12,6 @@ re-exports :class:`Trace` (``evidence.Trace``, ``evidence.fusion.Trace``).
 from __future__ import annotations
 
 import csv
-import functools
 import io
 import json
 import os
@@ -24,6 +23,7 @@ import numpy as np
 
 from evidence._frame import Frame
 from evidence._mass import Mass
+from evidence.decision import _resolve_method, decide
 
 if TYPE_CHECKING:  # pragma: no cover
     from evidence.fusion import FrameResult
@@ -41,37 +41,6 @@ def _vacuous_values(shape: tuple[int, ...], size: int) -> np.ndarray:
     out = np.zeros(shape + (size,))
     out[..., -1] = 1.0
     return out
-
-
-@functools.lru_cache(maxsize=32)
-def _scores(n: int) -> tuple[np.ndarray, np.ndarray, list[int]]:
-    """Decision matrices for an n-frame: (membership / |A|, membership, singleton columns)."""
-    idx = np.arange(1 << n)
-    member = ((idx[:, None] >> np.arange(n)[None, :]) & 1).astype(np.float64)
-    card = member.sum(axis=1)
-    card[0] = 1.0
-    return member / card[:, None], member, [1 << i for i in range(n)]
-
-
-def _decide(frame: Frame, values: np.ndarray, method: str) -> np.ndarray:
-    """Index of the chosen hypothesis per batch position; -1 where the mass is vacuous.
-
-    The pignistic argmax needs no renormalisation by ``1 - m(∅)`` (a positive
-    factor), so it is one matrix product: ``Σ_{A ∋ ω} m(A) / |A|``.
-    """
-    betp, member, singletons = _scores(len(frame))
-    if len(frame) == 2 and method in ("pignistic", "belief", "plausibility"):
-        # on a binary frame all three pick the singleton with the larger mass: no argmax needed
-        out = (values[..., 2] > values[..., 1]).astype(np.int64)
-        return np.where(values[..., -1] >= 1.0, -1, out)
-    if method == "pignistic":
-        score = values @ betp
-    elif method == "belief":
-        score = values[..., singletons]
-    else:
-        score = values @ member
-    out = np.asarray(np.argmax(score, axis=-1), dtype=np.int64)
-    return np.where(values[..., -1] >= 1.0, -1, out)
 
 
 class _Sources(Mapping):
@@ -134,11 +103,13 @@ class Trace:
         from :meth:`Fusion.run` negates its dropout mask when first read.)
     decision : ndarray of int, ``(*lead, T)``, or None
         Index (into ``frame``) of the hypothesis chosen from the fused mass by
-        ``decision_method``; -1 where the fused mass is vacuous. None: derived
-        from ``fused`` on first access (and kept).
+        ``decision_method`` (:func:`evidence.decide`: -1 where the fused mass
+        is vacuous, ties to the first hypothesis). None: derived from
+        ``fused`` on first access (and kept).
     conflict_threshold : float
         ``high_conflict = conflict > conflict_threshold``.
-    decision_method : {"pignistic", "belief", "plausibility"}
+    decision_method : {"pignistic", "belief", "plausibility", "interval"}
+        A method of :func:`evidence.decide` (``"bel"``, ``"pl"``: deprecated, they warn).
     lengths : ndarray of int, ``lead``, optional
         Segment lengths, when the run had them.
 
@@ -167,7 +138,7 @@ class Trace:
         self._dropped: np.ndarray | None = None
         self._decision = None if decision is None else np.asarray(decision, dtype=np.int64)
         self.conflict_threshold = float(conflict_threshold)
-        self.decision_method = decision_method
+        self.decision_method = _resolve_method(decision_method, "Trace", "decision_method")
         self.lengths = None if lengths is None else np.asarray(lengths)
 
     @property
@@ -186,9 +157,9 @@ class Trace:
 
     @property
     def decision(self) -> np.ndarray:
-        """Int ``(*lead, T)``: the hypothesis chosen from the fused mass by ``decision_method`` (-1: vacuous)."""
+        """Int ``(*lead, T)``: :func:`evidence.decide` of the fused mass by ``decision_method`` (-1: vacuous)."""
         if self._decision is None:
-            self._decision = _decide(self.frame, self.fused.values, self.decision_method)
+            self._decision = decide(self.fused, self.decision_method)
         return self._decision
 
     # -- queries ---------------------------------------------------------------
@@ -208,14 +179,14 @@ class Trace:
     def belief(self, subset: Any = None) -> np.ndarray:
         """Belief of the fused mass: ``(*lead, T)`` for ``subset``, ``(*lead, T, n)`` for every hypothesis."""
         if subset is None:
-            return np.stack([self.fused.bel(h) for h in self.frame], axis=-1)
-        return np.asarray(self.fused.bel(subset))
+            return np.stack([self.fused.belief(h) for h in self.frame], axis=-1)
+        return np.asarray(self.fused.belief(subset))
 
     def plausibility(self, subset: Any = None) -> np.ndarray:
         """Plausibility of the fused mass (shapes as :meth:`belief`)."""
         if subset is None:
-            return np.stack([self.fused.pl(h) for h in self.frame], axis=-1)
-        return np.asarray(self.fused.pl(subset))
+            return np.stack([self.fused.plausibility(h) for h in self.frame], axis=-1)
+        return np.asarray(self.fused.plausibility(subset))
 
     def __repr__(self) -> str:
         hc = int(np.count_nonzero(self.high_conflict))

@@ -54,14 +54,14 @@ from evidence._commonality import (_commonality, _conflict_from_q, _dempster_fro
                                    _raise_node_conflict)
 from evidence._frame import Frame
 from evidence._mass import Mass
-from evidence._trace import Trace, _decide, _wrap
+from evidence._trace import Trace, _wrap
+from evidence.decision import _resolve_method, decide
 from evidence.dropout import dropout_mask
 from evidence.exceptions import FrameMismatchError, InvalidMassError
 from evidence.sources import ATTRIBUTES, EvidenceSource, FusionState, mask_values
 
 __all__ = ["Fusion", "Trace", "FrameResult"]
 
-_DECISIONS = ("pignistic", "belief", "plausibility")
 #: Batch runs combine in time blocks of about this many frames x lead positions.
 _BLOCK = 16384
 
@@ -89,7 +89,8 @@ class FrameResult:
         Each source's own mass (vacuous when dropped), batch ``lead``.
     present : ndarray of bool, ``lead + (n_sources,)``
     decision : ndarray of int, ``lead``
-        Index into the frame of the chosen hypothesis, -1 when fused is vacuous.
+        :func:`evidence.decide` of ``fused`` by the fusion's ``decision``:
+        index into the frame of the chosen hypothesis, -1 when fused is vacuous.
     high_conflict : ndarray of bool, ``lead``
     """
 
@@ -148,9 +149,13 @@ class Fusion:
         :attr:`graph`.
     conflict_threshold : float, default 0.5
         Frames with ``K`` above it are flagged in :attr:`Trace.high_conflict`.
-    decision : {"pignistic", "belief", "plausibility"}, default "pignistic"
-        How :attr:`Trace.decision` picks a hypothesis: the largest pignistic
-        probability, belief or plausibility of a singleton.
+    decision : {"pignistic", "belief", "plausibility", "interval"}, default "pignistic"
+        How :attr:`Trace.decision` and :attr:`FrameResult.decision` pick a
+        hypothesis, by :func:`evidence.decide`: the largest pignistic
+        probability, belief or plausibility of a singleton, or the one
+        hypothesis not interval-dominated; -1 where the fused mass is vacuous,
+        ties to the first hypothesis. ``"bel"`` and ``"pl"`` are deprecated
+        spellings of ``"belief"`` and ``"plausibility"`` (they warn).
 
     Raises
     ------
@@ -223,9 +228,7 @@ class Fusion:
             names.append(s.name)
         if not isinstance(rule, str) or rule not in RULES:
             raise ValueError(f"The 'rule' parameter of Fusion must be one of {sorted(RULES)}. Got {rule!r}.")
-        if decision not in _DECISIONS:
-            raise ValueError(f"The 'decision' parameter of Fusion must be one of {list(_DECISIONS)}. "
-                             f"Got {decision!r}.")
+        decision = _resolve_method(decision, "Fusion", "decision")
         if isinstance(conflict_threshold, bool) or not isinstance(conflict_threshold, (int, float)) \
                 or not 0.0 <= conflict_threshold <= 1.0:
             raise ValueError("The 'conflict_threshold' parameter of Fusion must be a number in [0, 1]. "
@@ -685,7 +688,7 @@ class Fusion:
         conflict = self._conflict([vals[k] for _, _, k, _ in self._plan], Ks)
         st["previous"] = fused
         st["t"] = t + 1
-        return FrameResult(t, fused, conflict, own, ~d, _decide(self.frame, fused.values, self.decision),
+        return FrameResult(t, fused, conflict, own, ~d, decide(fused, self.decision),
                            conflict > self.conflict_threshold)
 
     def run_streaming(self, inputs: Mapping[str, Any], dropout: Any = None, lengths: Any = None, *,

@@ -85,7 +85,7 @@ def test_singleton_plausibility_formula(case):
     m, r = case
     out = contextual_discount(m, r)
     for k, h in enumerate(m.frame):
-        np.testing.assert_allclose(out.pl(h), 1.0 - r[k] * (1.0 - m.pl(h)), atol=1e-12)
+        np.testing.assert_allclose(out.plausibility(h), 1.0 - r[k] * (1.0 - m.plausibility(h)), atol=1e-12)
 
 
 @given(mass_and_reliability(normalized=False, batch=st.just(())))

@@ -89,7 +89,7 @@ def test_zadeh_batched_over_many_frames(doctors):
 def test_smets_mr_jones():
     f = ev.Frame(["Peter", "Paul", "Mary"])
     m = ev.Mass.from_dict(f, {"Mary": 0.5, ("Peter", "Paul"): 0.5})
-    assert float(m.bel("Peter")) == 0.0 and float(m.pl("Peter")) == 0.5
+    assert float(m.belief("Peter")) == 0.0 and float(m.plausibility("Peter")) == 0.5
     np.testing.assert_allclose(m.pignistic(), [0.25, 0.25, 0.5])
     # Peter has an alibi: condition on {Paul, Mary}; the TBM gives Paul 0.5
     # (a Bayesian with a uniform prior on Peter/Paul would give 1/3).
@@ -150,15 +150,15 @@ def pyds_masses():
 
 def test_pyds_set_functions(pyds_masses):
     m1, _, m3 = pyds_masses
-    assert float(m1.bel("a")) == pytest.approx(0.4) and float(m1.bel(("a", "d"))) == pytest.approx(0.5)
-    assert float(m1.bel(F_ABCD)) == pytest.approx(1.0)
-    assert float(m3.bel(())) == 0.0 and float(m3.bel("a")) == 0.0
-    assert float(m3.bel(("a", "c"))) == pytest.approx(0.5) and float(m3.bel(("a", "b", "c"))) == pytest.approx(0.6)
-    assert float(m1.pl("a")) == pytest.approx(0.8) and float(m1.pl("b")) == pytest.approx(0.5)
-    assert float(m3.pl(())) == 0.0 and float(m3.pl("b")) == pytest.approx(0.1)
-    assert float(m3.pl(("a", "b", "c"))) == pytest.approx(0.6)
-    assert float(m1.q("a")) == pytest.approx(0.8) and float(m1.q(("a", "d"))) == pytest.approx(0.4)
-    assert float(m3.q(())) == pytest.approx(1.0) and float(m3.q(("a", "c"))) == pytest.approx(0.3)
+    assert float(m1.belief("a")) == pytest.approx(0.4) and float(m1.belief(("a", "d"))) == pytest.approx(0.5)
+    assert float(m1.belief(F_ABCD)) == pytest.approx(1.0)
+    assert float(m3.belief(())) == 0.0 and float(m3.belief("a")) == 0.0
+    assert float(m3.belief(("a", "c"))) == pytest.approx(0.5) and float(m3.belief(("a", "b", "c"))) == pytest.approx(0.6)
+    assert float(m1.plausibility("a")) == pytest.approx(0.8) and float(m1.plausibility("b")) == pytest.approx(0.5)
+    assert float(m3.plausibility(())) == 0.0 and float(m3.plausibility("b")) == pytest.approx(0.1)
+    assert float(m3.plausibility(("a", "b", "c"))) == pytest.approx(0.6)
+    assert float(m1.commonality("a")) == pytest.approx(0.8) and float(m1.commonality(("a", "d"))) == pytest.approx(0.4)
+    assert float(m3.commonality(())) == pytest.approx(1.0) and float(m3.commonality(("a", "c"))) == pytest.approx(0.3)
 
 
 def test_pyds_conjunctive_and_dempster(pyds_masses):
@@ -203,9 +203,9 @@ def test_pyds_pignistic_and_hartley(pyds_masses):
 
 def test_pyds_inverse_constructors(pyds_masses):
     for m in pyds_masses:
-        assert ev.Mass.from_bel(F_ABCD, m.bel()).allclose(m)
-        assert ev.Mass.from_pl(F_ABCD, m.pl()).allclose(m)
-        assert ev.Mass.from_q(F_ABCD, m.q()).allclose(m)
+        assert ev.Mass.from_belief(F_ABCD, m.belief()).allclose(m)
+        assert ev.Mass.from_plausibility(F_ABCD, m.plausibility()).allclose(m)
+        assert ev.Mass.from_commonality(F_ABCD, m.commonality()).allclose(m)
 
 
 def test_all_examples_agree_with_the_reference(doctors, pyds_masses):

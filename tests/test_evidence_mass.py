@@ -194,44 +194,66 @@ def test_to_dict_needs_unbatched():
 def test_bel_pl_q_match_reference(m):
     d = m.to_dict()
     f = m.frame
-    bel, pl, q = m.bel(), m.pl(), m.q()
+    bel, pl, q = m.belief(), m.plausibility(), m.commonality()
     for a in range(f.size):
         s = f.subset(a)
         assert bel[a] == pytest.approx(ref.bel(d, s), abs=1e-12)
         assert pl[a] == pytest.approx(ref.pl(d, s), abs=1e-12)
         assert q[a] == pytest.approx(ref.q(d, s), abs=1e-12)
-        assert float(m.bel(s)) == pytest.approx(bel[a], abs=1e-12)
-        assert float(m.pl(s)) == pytest.approx(pl[a], abs=1e-12)
-        assert float(m.q(s)) == pytest.approx(q[a], abs=1e-12)
+        assert float(m.belief(s)) == pytest.approx(bel[a], abs=1e-12)
+        assert float(m.plausibility(s)) == pytest.approx(pl[a], abs=1e-12)
+        assert float(m.commonality(s)) == pytest.approx(q[a], abs=1e-12)
 
 
 @given(m=evs.masses(SMALL, evs.batch_shapes(), normalized=False))
 def test_bel_below_pl_and_bounds(m):
-    bel, pl = m.bel(), m.pl()
+    bel, pl = m.belief(), m.plausibility()
     assert bel.shape == pl.shape == m.batch_shape + (m.frame.size,)
     assert np.all(bel <= pl + 1e-12)
     np.testing.assert_allclose(bel[..., -1], 1 - m.values[..., 0], atol=1e-12)
     assert np.all(bel[..., 0] == 0) and np.all(np.abs(pl[..., 0]) <= 1e-12)
     np.testing.assert_allclose(m.implicability(), bel + m.values[..., :1], atol=1e-12)
     for a in (0, m.frame.full):
-        assert np.shape(m.bel(a)) == m.batch_shape
+        assert np.shape(m.belief(a)) == m.batch_shape
 
 
 @given(m=evs.masses(SMALL, evs.batch_shapes(), normalized=False))
 def test_transforms_invert_each_other(m):
     f = m.frame
-    np.testing.assert_allclose(ev.Mass.from_bel(f, m.bel()).values, m.values, atol=1e-12)
-    np.testing.assert_allclose(ev.Mass.from_pl(f, m.pl()).values, m.values, atol=1e-12)
-    np.testing.assert_allclose(ev.Mass.from_q(f, m.q()).values, m.values, atol=1e-12)
+    np.testing.assert_allclose(ev.Mass.from_belief(f, m.belief()).values, m.values, atol=1e-12)
+    np.testing.assert_allclose(ev.Mass.from_plausibility(f, m.plausibility()).values, m.values, atol=1e-12)
+    np.testing.assert_allclose(ev.Mass.from_commonality(f, m.commonality()).values, m.values, atol=1e-12)
 
 
 def test_inverse_constructor_errors():
     with pytest.raises(InvalidMassError, match=r"bel\(∅\) must be 0"):
-        ev.Mass.from_bel(F2, [0.5, 0.5, 0.5, 1])
-    with pytest.raises(InvalidMassError, match="'bel' parameter of Mass.from_bel must be non-negative"):
-        ev.Mass.from_bel(F2, [0, 0.7, 0.7, 1])      # not monotone: m(Ω) = -0.4
-    with pytest.raises(InvalidMassError, match=r"'q' parameter of Mass.from_q must have shape"):
-        ev.Mass.from_q(F2, [1, 0.5])
+        ev.Mass.from_belief(F2, [0.5, 0.5, 0.5, 1])
+    with pytest.raises(InvalidMassError,
+                       match="'belief' parameter of Mass.from_belief must be non-negative"):
+        ev.Mass.from_belief(F2, [0, 0.7, 0.7, 1])      # not monotone: m(Ω) = -0.4
+    with pytest.raises(InvalidMassError, match=r"'commonality' parameter of Mass.from_commonality must have shape"):
+        ev.Mass.from_commonality(F2, [1, 0.5])
+
+
+@pytest.mark.parametrize("old, new, args", [
+    ("bel", "belief", ("requesting",)), ("pl", "plausibility", ("requesting",)),
+    ("q", "commonality", ("requesting",)), ("bel", "belief", ()), ("pl", "plausibility", ()),
+    ("q", "commonality", ())])
+def test_the_short_set_function_names_are_deprecated_aliases(old, new, args):
+    m = ev.Mass(F2, [[0, 0.2, 0.5, 0.3], [0, 0.6, 0.1, 0.3]])
+    with pytest.warns(DeprecationWarning, match=rf"Mass\.{old}\(\) is deprecated .* use Mass\.{new}\(\)"):
+        got = getattr(m, old)(*args)
+    np.testing.assert_array_equal(got, getattr(m, new)(*args))   # exact: the alias calls the new name
+
+
+@pytest.mark.parametrize("old, new", [("from_bel", "from_belief"), ("from_pl", "from_plausibility"),
+                                      ("from_q", "from_commonality")])
+def test_the_short_inverse_constructors_are_deprecated_aliases(old, new):
+    m = ev.Mass(F2, [0, 0.2, 0.5, 0.3])
+    fn = {"from_belief": m.belief, "from_plausibility": m.plausibility, "from_commonality": m.commonality}[new]()
+    with pytest.warns(DeprecationWarning, match=rf"Mass\.{old}\(\) is deprecated .* use Mass\.{new}\(\)"):
+        got = getattr(ev.Mass, old)(F2, fn)
+    np.testing.assert_array_equal(got.values, getattr(ev.Mass, new)(F2, fn).values)
 
 
 # ---------------------------------------------------------------------------
@@ -256,7 +278,7 @@ def test_pignistic_is_a_probability_between_bel_and_pl(m):
     assert p.shape == m.batch_shape + (n,)
     np.testing.assert_allclose(p.sum(-1), 1, atol=1e-12)
     singles = 1 << np.arange(n)
-    assert np.all(p >= m.bel()[..., singles] - 1e-12) and np.all(p <= m.pl()[..., singles] + 1e-12)
+    assert np.all(p >= m.belief()[..., singles] - 1e-12) and np.all(p <= m.plausibility()[..., singles] + 1e-12)
 
 
 def test_pignistic_on_a_large_frame_uses_the_bitwise_route():
@@ -346,8 +368,8 @@ def test_allclose():
 
 def test_cached_transform_cannot_be_corrupted_by_callers():
     m = ev.Mass.from_dict(F3, {"a": 0.5, ("b", "c"): 0.3, F3: 0.2})
-    pl = m.pl().copy()
-    for out in (m.implicability(), m.bel(), m.pl()):
+    pl = m.plausibility().copy()
+    for out in (m.implicability(), m.belief(), m.plausibility()):
         out[...] = -1.0                       # callers own what they get back
-    np.testing.assert_array_equal(m.pl(), pl)
-    np.testing.assert_allclose(m.bel()[F3.full], 1.0)
+    np.testing.assert_array_equal(m.plausibility(), pl)
+    np.testing.assert_allclose(m.belief()[F3.full], 1.0)

@@ -18,6 +18,7 @@ from evidence.testing import strategies as evs
 
 SMALL = evs.frames(1, 4)
 F2 = ev.Frame(["operating", "requesting"])
+F3 = ev.Frame(["a", "b", "c"])
 
 
 # ---------------------------------------------------------------------------
@@ -133,8 +134,8 @@ def test_decisions_by_hand():
     f = ev.Frame(["a", "b", "c"])
     # bel: a .3, b .2, c 0 ; pl: a .3, b .7, c .5 ; BetP: a .3, b .45, c .25
     m = ev.Mass.from_dict(f, {"a": 0.3, "b": 0.2, ("b", "c"): 0.5})
-    assert int(ev.decide(m, "bel")) == 0
-    assert int(ev.decide(m, "pl")) == 1
+    assert int(ev.decide(m, "belief")) == 0
+    assert int(ev.decide(m, "plausibility")) == 1
     assert int(ev.decide(m, "pignistic")) == 1
     assert ev.decide(m, "pignistic", names=True) == "b"
     np.testing.assert_array_equal(decision.interval_dominance(m), [True, True, True])
@@ -145,21 +146,50 @@ def test_decisions_by_hand():
 
 
 def test_ties_go_to_the_first_hypothesis():
-    assert int(ev.decide(ev.Mass.vacuous(F2))) == 0
+    # (this test pinned decide(vacuous) == 0 when decide had no vacuous rule; the vacuous mass
+    # is now "no decision", -1, as the fusion always documented, and a tie is a real tie)
+    for method in ("pignistic", "belief", "plausibility"):
+        assert int(ev.decide(ev.Mass.bayesian(F2, [0.5, 0.5]), method)) == 0
+        assert int(ev.decide(ev.Mass.from_dict(F3, {"b": 0.4, "c": 0.4, F3: 0.2}), method)) == 1
+
+
+@pytest.mark.parametrize("method", ["pignistic", "belief", "plausibility", "interval"])
+def test_the_vacuous_and_the_totally_conflicting_mass_have_no_decision(method):
+    for f in (F2, F3):
+        assert int(ev.decide(ev.Mass.vacuous(f), method)) == -1
+        assert ev.decide(ev.Mass.vacuous(f), method, names=True) is None
+        empty = ev.Mass(f, np.eye(f.size)[0], validate=False)     # m(∅) = 1, as the conjunctive rule gives
+        assert int(ev.decide(empty, method)) == -1
+    one = ev.Frame(["only"])
+    assert int(ev.decide(ev.Mass.vacuous(one), method)) == 0      # Ω is the one hypothesis
+
+
+@pytest.mark.parametrize("old, new", [("bel", "belief"), ("pl", "plausibility")])
+def test_the_short_method_strings_are_deprecated(old, new):
+    m = ev.Mass.from_dict(ev.Frame(["a", "b", "c"]), {"a": 0.3, "b": 0.2, ("b", "c"): 0.5})
+    with pytest.warns(DeprecationWarning, match=rf"'method' value '{old}' of decide is deprecated.*use '{new}'"):
+        got = ev.decide(m, old)
+    assert int(got) == int(ev.decide(m, new))
+    fn = {"bel": "singleton_bel", "pl": "singleton_pl"}[old]
+    with pytest.warns(DeprecationWarning, match=rf"{fn}\(\) is deprecated"):
+        vals = getattr(decision, fn)(m)
+    np.testing.assert_array_equal(vals, getattr(decision, f"singleton_{new}")(m))
 
 
 @given(m=evs.masses(SMALL, evs.batch_shapes()))
 def test_decisions_are_consistent(m):
     n = len(m.frame)
-    for method in ("pignistic", "bel", "pl", "interval"):
+    none = ((m.values[..., -1] >= 1.0) & (n > 1)) | (m.values[..., 0] >= 1.0)
+    for method in ("pignistic", "belief", "plausibility", "interval"):
         idx = ev.decide(m, method)
         assert np.shape(idx) == m.batch_shape
-        assert np.all((idx >= -1 if method == "interval" else idx >= 0) & (idx < n))
+        assert np.all((idx >= -1 if method == "interval" else idx >= 0) | none) and np.all(idx < n)
+        assert np.all(idx[none] == -1)
     keep = decision.interval_dominance(m)
     assert np.all(keep.any(axis=-1))
     # the pignistic choice is never interval-dominated
     choice = ev.decide(m, "pignistic")
-    assert np.all(np.take_along_axis(keep, np.asarray(choice)[..., None], axis=-1))
+    assert np.all(np.take_along_axis(keep, np.maximum(np.asarray(choice), 0)[..., None], axis=-1))
 
 
 def test_decide_errors():

@@ -168,7 +168,7 @@ def test_bayesian_inputs_give_normalised_product(data):
 def test_dempster_with_categorical_is_conditioning(m):
     c = m.frame.mask(m.frame[0])
     cat = ev.Mass.categorical(m.frame, c)
-    if float(m.pl(c)) == 0:
+    if float(m.plausibility(c)) == 0:
         with pytest.raises(TotalConflictError):
             ev.combine([m, cat])
         return
@@ -263,8 +263,8 @@ def test_dense_route_at_n12_matches_pairwise_sparse_fold():
     b = ev.Mass(f, _dirichlet(rng, (), f.size))
     assert not _rules._use_sparse([a.values, b.values], 12)
     out = ev.combine(a, b, rule="conjunctive")
-    q = a.q() * b.q()
-    np.testing.assert_allclose(out.q(), q, rtol=1e-9, atol=1e-15)
+    q = a.commonality() * b.commonality()
+    np.testing.assert_allclose(out.commonality(), q, rtol=1e-9, atol=1e-15)
 
 
 # ---------------------------------------------------------------------------
@@ -496,5 +496,5 @@ def test_dense_twenty_hypotheses():
     b = ev.Mass.simple(f, ("h0", "h1", "h2"), 0.4)
     out = ev.combine(a, b, rule="conjunctive")
     for s in [("h0",), ("h0", "h1"), ("h3",), ("h5", "h7"), ()]:
-        assert float(out.q(s)) == pytest.approx(float(a.q(s)) * float(b.q(s)), rel=1e-9, abs=1e-15)
+        assert float(out.commonality(s)) == pytest.approx(float(a.commonality(s)) * float(b.commonality(s)), rel=1e-9, abs=1e-15)
     assert float(out.values.sum()) == pytest.approx(1.0, abs=1e-9)

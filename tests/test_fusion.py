@@ -428,7 +428,7 @@ def test_streaming_step_result():
     assert r0.t == 0 and r0.present.tolist() == [True, False, True, True]
     r1 = fusion.step({"epoc": np.array([0.9]), "kinect": np.array([0.5]), "myo": np.array([0.5])})
     assert r1.t == 1
-    assert float(r1.fused.bel("requesting")) > float(r0.fused.bel("requesting"))
+    assert float(r1.fused.belief("requesting")) > float(r0.fused.belief("requesting"))
     assert "FrameResult(t=1" in repr(r1)
 
 

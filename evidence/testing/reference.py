@@ -8,6 +8,12 @@ the fast array code in :mod:`evidence`. It also works with
 :class:`fractions.Fraction` values for the rules that need no logarithm, which
 gives exact hand-checkable results.
 
+The names follow the textbook notation, not the public API: ``bel``, ``pl``
+and ``q`` here are :meth:`evidence.Mass.belief`, :meth:`~evidence.Mass.plausibility`
+and :meth:`~evidence.Mass.commonality` there (whose short method names are
+deprecated). They are kept short on purpose, so that each function reads as
+the formula it transcribes; they are plain functions, not deprecated aliases.
+
 Not for production use: the cost is exponential in the number of sources.
 
 References
