@@ -515,7 +515,7 @@ def write_markdown(r: dict, path: Path) -> None:
     rec = fa["recovery_s"]
     byk = ", ".join(f"{k} {_fmt(v, '.2f')} s" for k, v in fa["recovery_max_s_by_kind"].items())
     lines += [
-        f"| faults: sensor back in the fusion after the fault's end | "
+        "| faults: sensor back in the fusion after the fault's end | "
         + (f"median {rec['p50']:.2f} s, max {rec['max']:.2f} s; max by kind: {byk}"
            if rec.get("n") else "—")
         + f"; **{fa['stuck']} stuck** (never back before the next fault) |",

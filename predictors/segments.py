@@ -48,7 +48,6 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -57,6 +56,7 @@ from typing import Any
 import numpy as np
 
 from evidence.exceptions import EvidenceError
+from evidence.files import atomic_write
 
 __all__ = ["Segments", "InvalidSegmentsError", "KEYS", "FORMAT"]
 
@@ -508,20 +508,8 @@ class Segments:
         arrays = self.arrays()
         arrays["format"] = np.asarray(FORMAT)
         writer = np.savez_compressed if compress else np.savez
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
-        try:
-            with os.fdopen(fd, "wb") as fh:
-                writer(fh, **arrays)
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            try:
-                os.unlink(tmp)
-            except FileNotFoundError:
-                pass
-            raise
-        return path
+        # flushed to the disk before the rename: a segments file can hold hours of simulation
+        return atomic_write(path, lambda fh: writer(fh, **arrays), fsync=True)
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> Segments:

@@ -27,9 +27,11 @@ from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from evidence.files import atomic_write_text
+
 from ._errors import DatasetError
 from .channels import CHANNELS, SENSORS, STREAM_ORDER, STREAMS, channel_sensors
-from .recordings import Recording, _atomic_write_text, events_path_for, read_recording
+from .recordings import Recording, events_path_for, read_recording
 
 __all__ = ["Dataset", "RecordingEntry", "open_dataset", "write_description", "write_participants"]
 
@@ -57,7 +59,7 @@ def write_description(root: str | os.PathLike, *, name: str, simulated: bool,
     }
     desc.update(dict(extra or {}))
     path = root / "dataset_description.json"
-    _atomic_write_text(path, json.dumps(desc, indent=2) + "\n")
+    atomic_write_text(path, json.dumps(desc, indent=2) + "\n", parents=True)
     return path
 
 
@@ -73,7 +75,7 @@ def write_participants(path: str | os.PathLike, rows: Sequence[Mapping[str, obje
     buf.write("\t".join(cols) + "\n")
     for r in rows:
         buf.write("\t".join(str(r.get(c, "n/a")) for c in cols) + "\n")
-    _atomic_write_text(path, buf.getvalue())
+    atomic_write_text(path, buf.getvalue(), parents=True)
     return path
 
 

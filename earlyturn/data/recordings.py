@@ -31,12 +31,13 @@ from __future__ import annotations
 import csv
 import io
 import os
-import tempfile
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from evidence.files import atomic_write_text
 
 from ._errors import EventsError, RecordingError
 from .channels import STREAM_ORDER, STREAMS
@@ -54,18 +55,6 @@ _EVENT_COLUMNS = ("onset", "duration", "state", "instrument")
 #: corrupt ``recording_duration`` or timestamp must not ask for gigabytes.
 MAX_DURATION: float = 12 * 3600.0
 _EPS = 1e-6
-
-
-def _atomic_write_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 @dataclass(frozen=True, eq=False)
@@ -233,7 +222,7 @@ def read_events(path: str | os.PathLike, *, duration: float | None = None) -> Ev
 def write_events(path: str | os.PathLike, events: Events) -> Path:
     """Write ``events`` as an ``*_events.tsv`` table (temporary name, then rename)."""
     path = Path(path)
-    _atomic_write_text(path, events.to_tsv())
+    atomic_write_text(path, events.to_tsv(), parents=True)
     return path
 
 

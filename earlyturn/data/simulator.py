@@ -57,9 +57,10 @@ import numpy as np
 from scipy.signal import lfilter
 
 from context.workflow import abdominal_incision_closure
+from evidence.files import atomic_write_text
 
 from .channels import EEG_LABELS, STREAM_ORDER, STREAMS
-from .recordings import Events, Recording, _atomic_write_text, write_recording
+from .recordings import Events, Recording, write_recording
 from .xdf import XDFStream
 
 __all__ = ["SIMULATOR_VERSION", "SimulatorParams", "SubjectStyle", "simulate", "simulate_trial",
@@ -802,7 +803,7 @@ def simulate_trial(style: SubjectStyle, trial: int, seed: np.random.SeedSequence
 def _write_cues(path: Path, cues: list[tuple[float, float, str, str, str]]) -> None:
     lines = ["onset\tduration\tname\tkind\tevent"]
     lines += [f"{a:.4f}\t{d:.4f}\t{n}\t{k}\t{e}" for a, d, n, k, e in cues]
-    _atomic_write_text(path, "\n".join(lines) + "\n")
+    atomic_write_text(path, "\n".join(lines) + "\n", parents=True)
 
 
 def _run_one(out: Path, style: SubjectStyle, trial: int, seed: np.random.SeedSequence,

@@ -45,13 +45,14 @@ from __future__ import annotations
 import logging
 import os
 import struct
-import tempfile
 import xml.etree.ElementTree as ET
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from evidence.files import atomic_write
 
 from ._errors import XDFError
 
@@ -305,17 +306,7 @@ def write_xdf(path: str | os.PathLike, streams: Sequence[XDFStream], *,
     for sid, s in enumerate(streams, start=1):
         parts.append(_chunk(6, struct.pack("<I", sid) + _footer_xml(s)))
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            for p in parts:
-                f.write(p)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return atomic_write(path, lambda f: f.writelines(parts), parents=True)
 
 
 # ----------------------------------------------------------------------------- reading

@@ -49,6 +49,7 @@ from typing import Any
 import numpy as np
 
 from earlyturn.data.channels import SENSORS, STREAMS
+from evidence.files import atomic_write
 from earlyturn.live.config import LiveError
 from earlyturn.live.lsl import SIM_DESC, import_pylsl
 
@@ -93,12 +94,11 @@ class SimLog:
                 f"{self.speed:g}, dropped={self.dropped} samples, {len(self.events)} events)")
 
     def save(self, path: str | os.PathLike) -> Path:
-        """Write the log as ``.npz`` (no pickles)."""
-        path = Path(path)
-        np.savez(path, session_start=self.session_start, speed=self.speed,
-                 streams=np.array(self.streams), stream=self.stream, first=self.first,
-                 last=self.last, pushed=self.pushed, dropped=self.dropped)
-        return path
+        """Write the log as ``.npz`` (no pickles) to ``path`` as given, atomically."""
+        arrays = dict(session_start=self.session_start, speed=self.speed,
+                      streams=np.array(self.streams), stream=self.stream, first=self.first,
+                      last=self.last, pushed=self.pushed, dropped=self.dropped)
+        return atomic_write(path, lambda f: np.savez(f, **arrays))
 
 
 def load_for_streaming(source: str | os.PathLike, subject: str | None = None) -> Any:
