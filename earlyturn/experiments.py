@@ -71,6 +71,7 @@ __all__ = [
     "check_segments",
     "evaluate_configs",
     "pooled_f1",
+    "scored",
     "summarize",
     "significance",
     "EXPERIMENTS",
@@ -351,7 +352,8 @@ def summarize(segments: Any, configs: Sequence[ModelConfig], folds: list[Any],
               wall_seconds: float | None = None) -> dict[str, Any]:
     """Metrics per fold and mean ± standard error over folds, per configuration and scenario.
 
-    Per fold, :func:`predictors.evaluation.fold_metrics` (F1 at every τ with
+    Per fold, :func:`predictors.evaluation.fold_metrics` of the :func:`scored`
+    labels (a -1, no decision, is the wrong answer; F1 at every τ with
     positive class 1, PoF and PoC per segment — 1.0 when never correct —
     averaged over the fold's test segments of both classes, accuracy,
     earliness and their harmonic mean) and the exact chance baselines of
@@ -385,7 +387,7 @@ def summarize(segments: Any, configs: Sequence[ModelConfig], folds: list[Any],
                 results.append(E.FoldResult(
                     fold=r["fold"], test_group=_jsonable_key(r["subject"]), test_index=te,
                     y_true=y[te], predictions=pred, scores=None,
-                    metrics=E.fold_metrics(y[te], pred, taus),
+                    metrics=E.fold_metrics(y[te], scored(y[te], pred), taus),
                     chance={st: E.chance_metrics(y[te], y[tr], taus, strategy=st)
                             for st in E.CHANCE_STRATEGIES}))
             summ = E.summarize(results)
@@ -404,6 +406,23 @@ def summarize(segments: Any, configs: Sequence[ModelConfig], folds: list[Any],
             "configs": out, "chance": chance, "wall_seconds": wall_seconds}
 
 
+def scored(y_true: np.ndarray, predictions: np.ndarray) -> np.ndarray:
+    """The labels as the metrics score them: a -1 (no decision) becomes the wrong answer.
+
+    A fused mass that is vacuous (every source dropped) has no decision
+    (:func:`evidence.decide` gives -1); the metrics take labels ``0..K-1``, so
+    a -1 is replaced by the next label after the true one, which is never
+    right.
+
+    >>> scored(np.array([1, 0]), np.array([[1, -1], [-1, 0]])).tolist()
+    [[1, 0], [1, 0]]
+    """
+    y = np.asarray(y_true)
+    pred = np.asarray(predictions)
+    k = max(2, int(max(y.max(initial=0), pred.max(initial=0))) + 1)
+    return np.where(pred < 0, (y[:, None] + 1) % k, pred)
+
+
 def pooled_f1(y_true: np.ndarray, predictions: np.ndarray) -> list[float | None]:
     """F1 of class 1 at every τ over all segments of all folds (a -1 counts as wrong).
 
@@ -413,11 +432,7 @@ def pooled_f1(y_true: np.ndarray, predictions: np.ndarray) -> list[float | None]
     from predictors.evaluation import f1_at_taus
 
     y = np.asarray(y_true)
-    pred = np.asarray(predictions)
-    k = max(2, int(max(y.max(initial=0), pred.max(initial=0))) + 1)
-    # no decision (-1) is scored as the wrong answer: the next label after the true one
-    pred = np.where(pred < 0, (y[:, None] + 1) % k, pred)
-    f1 = f1_at_taus(y, pred)
+    f1 = f1_at_taus(y, scored(y, predictions))
     return [None if not np.isfinite(v) else float(v) for v in f1]
 
 

@@ -704,7 +704,7 @@ class FusionModel(_Model):
         return stack.fuse(self, test, self.sensor_mask(test, scenario, seed))
 
     def _late_average(self, test: Any, scenario: str) -> np.ndarray:
-        """Arg-max of the mean probability vector of the sensors present (label 0: none present)."""
+        """Arg-max of the mean probability vector of the sensors present (-1: none present)."""
         smask = self.sensor_mask(test, scenario)
         feats = self.features(test)
         total, count = None, np.zeros(smask.shape[:2])
@@ -715,9 +715,15 @@ class FusionModel(_Model):
             contrib = np.where(keep[..., None], bet, 0.0)
             total = contrib if total is None else total + contrib
             count += keep
-        # no sensor present: the mean of nothing is uniform, and ties go to the lowest label,
-        # as the pignistic arg-max of the fusions' vacuous mass does
-        return np.argmax(total, axis=-1)
+        # the mean as a Bayesian mass, decided as every fused mass is (evidence.decide): ties go
+        # to the lowest label, and with no sensor present the mass is vacuous: -1, no decision
+        from evidence import Mass
+
+        n = total.shape[-1]
+        values = np.zeros(total.shape[:-1] + (1 << n,))
+        values[..., 1 << np.arange(n)] = total / np.maximum(count, 1)[..., None]
+        values[..., -1] = np.where(count == 0, 1.0, values[..., -1])
+        return decisions(Mass(self.frame_, values, validate=False))
 
     def predict_scenarios(self, test: Any, taus: Sequence[float],
                           scenarios: Sequence[str] = ("none",)) -> dict[str, np.ndarray]:
@@ -828,7 +834,14 @@ def load_fusion_model(directory: str | Path) -> FusionModel:
 
 
 def decisions(mass: Any) -> np.ndarray:
-    """Arg-max of the pignistic probability of each mass of a batch (ties: lowest label)."""
+    """:func:`evidence.decide` by the pignistic probability, over any batch shape.
+
+    The application's labels from masses (experiments, replay; live reads the
+    fusion's own, which is the same call): the arg-max of BetP, ties to the
+    lowest label, and -1 (no decision) where the mass is vacuous, as the
+    fusion's :attr:`~evidence.Trace.decision` gives. The experiments score a
+    -1 as the wrong answer (:func:`earlyturn.experiments.scored`).
+    """
     from evidence import decide
 
     return np.asarray(decide(mass, method="pignistic"), dtype=np.int64)

@@ -327,9 +327,10 @@ def replay(recording: str | Path, models: str | Path, dropout: Sequence[str] | s
     if model.config.combiner == "learned":
         fused, k = _learned_windows(model, held, channels, windows, wm, lengths, frame_rate,
                                     recording)
-        bel = {h: np.asarray(fused.bel(h)).reshape(-1)[:T] for h in hyps}
-        pl = {h: np.asarray(fused.pl(h)).reshape(-1)[:T] for h in hyps}
+        bel = {h: np.asarray(fused.belief(h)).reshape(-1)[:T] for h in hyps}
+        pl = {h: np.asarray(fused.plausibility(h)).reshape(-1)[:T] for h in hyps}
         conflict = np.asarray(k).reshape(-1)[:T]
+        dec = decisions(fused).reshape(-1)[:T]
     else:
         fusion = model.fusion(expected_length=win)
         n_src = (len(model.sensors_) + int(model.config.context.enabled)
@@ -341,7 +342,7 @@ def replay(recording: str | Path, models: str | Path, dropout: Sequence[str] | s
         bel = {h: np.asarray(trace.belief(h)).reshape(-1)[:T] for h in hyps}
         pl = {h: np.asarray(trace.plausibility(h)).reshape(-1)[:T] for h in hyps}
         conflict = np.asarray(trace.conflict).reshape(-1)[:T]
-    dec = decisions(fused).reshape(-1)[:T]
+        dec = np.asarray(trace.decision).reshape(-1)[:T]   # evidence.decide, as decisions() is
     truth = _truth(al, T)
     if simulated is None:
         simulated = _is_simulated(Path(recording))

@@ -172,8 +172,10 @@ def write_predictions(summary: dict[str, Any], directory: str | Path, n_segments
 
     Keys ``<config>/<scenario>``: int array ``(N, n_taus)`` in the segments
     file's order, the label predicted at every τ by the model of the fold
-    that held that segment out; ``fold``: ``(N,)`` the fold of each segment;
-    ``taus``. The metrics of results.json can be recomputed from it.
+    that held that segment out (-1: no decision, the fused mass was vacuous;
+    the metrics score it as wrong, :func:`earlyturn.experiments.scored`);
+    ``fold``: ``(N,)`` the fold of each segment; ``taus``. The metrics of
+    results.json can be recomputed from it.
     """
     arrays: dict[str, np.ndarray] = {"taus": np.asarray(summary["taus"], dtype=float)}
     fold_of = np.full(n_segments, -1, dtype=np.int64)

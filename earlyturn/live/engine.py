@@ -346,13 +346,12 @@ class LiveFusion:
 
     def _frame(self, k: int, res: Any, drop: np.ndarray, conn: dict[str, bool], by: str,
                now: float) -> LiveFrame:
-        from earlyturn.models import decisions
-
         fused = res.fused
-        bel = {h: float(fused.bel(h)) for h in self.hypotheses}
-        pl = {h: float(fused.pl(h)) for h in self.hypotheses}
+        bel = {h: float(fused.belief(h)) for h in self.hypotheses}
+        pl = {h: float(fused.plausibility(h)) for h in self.hypotheses}
+        # the frame's decision is the fusion's own (evidence.decide, as replay's)
         return LiveFrame(k, k / self.rate, bel, pl, float(res.conflict),
-                         int(decisions(fused)), {s: not bool(d) for s, d in
+                         int(res.decision), {s: not bool(d) for s, d in
                                                  zip(self.sensors, drop)}, dict(conn), by,
                          float(now))
 
