@@ -54,6 +54,8 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from earlyturn.errors import EarlyturnError
+
 __all__ = [
     "ConfigError",
     "LSTMSettings",
@@ -83,10 +85,11 @@ RULES = ("dempster", "conjunctive", "yager", "dubois_prade", "pcr6", "disjunctiv
          "average", "cautious")
 
 
-class ConfigError(ValueError):
+class ConfigError(EarlyturnError):
     """A configuration (named, or from a TOML file) is unknown or malformed.
 
-    Subclasses :class:`ValueError`, so ``except ValueError`` keeps working.
+    Subclasses :class:`~earlyturn.errors.EarlyturnError` (a :class:`ValueError`), so
+    ``except ValueError`` keeps working.
     """
 
 

@@ -47,6 +47,7 @@ from typing import Any
 import numpy as np
 
 from earlyturn.configs import ModelConfig, get_config
+from earlyturn.errors import EarlyturnError
 
 __all__ = [
     "APP_HYPOTHESES",
@@ -76,7 +77,7 @@ APP_HYPOTHESES = ("operating", "requesting")
 TAUS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0)
 
 
-class ExperimentError(ValueError):
+class ExperimentError(EarlyturnError):
     """An experiment cannot run on the data or the arguments it was given."""
 
 

@@ -48,10 +48,12 @@ from typing import Any
 
 import numpy as np
 
+from earlyturn.errors import EarlyturnError
+
 __all__ = ["ReplayError", "parse_dropout", "ReplayResult", "replay", "find_recording", "spans"]
 
 
-class ReplayError(ValueError):
+class ReplayError(EarlyturnError):
     """A replay cannot run: bad dropout SPEC, models that do not fit the recording."""
 
 

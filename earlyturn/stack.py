@@ -49,7 +49,7 @@ import numpy as np
 __all__ = ["validation_subjects", "LearnedFusion", "source_names", "StackError"]
 
 
-class StackError(ValueError):
+class StackError(__import__("earlyturn.errors").errors.EarlyturnError):
     """The learned fusion cannot be built on these data or from these files."""
 
 

@@ -14,13 +14,11 @@ working for callers who do not know this module::
     ├── PluginValidationError(TypeError)    a source that does not meet the interface
     └── SourceNotFoundError(LookupError)    no registered source of that name
 
-Raised outside this package, on the same base (so one ``except EvidenceError``
-catches every earlyturn error): ``predictors.segments.InvalidSegmentsError``
-(malformed segments arrays or file), ``predictors.evaluation.EvaluationError``
-(data or model output that cannot be evaluated) and
-``predictors.stats.StatsInputError`` (tables the ANOVA or Tukey cannot run on)
-and ``predictors.lstm.ModelFileError`` (an unreadable or corrupted model file,
-or one whose shapes do not match its configuration).
+Only the core raises these. The packages above it have their own bases, as
+they are not evidence-theory concepts: ``predictors.exceptions.PredictorError``
+(segments, evaluation, statistics, model files, ...) and
+``earlyturn.errors.EarlyturnError`` (every application error); both are
+``ValueError`` too.
 
 The conflict K and the weight of conflict ``-log(1 - K)`` are two different
 quantities with two different names (:func:`evidence.conflict` and

@@ -109,7 +109,8 @@ from typing import Any
 import numpy as np
 
 from evidence.files import atomic_write
-from evidence.exceptions import EvidenceError, NotFittedError
+from evidence.exceptions import NotFittedError
+from predictors.exceptions import PredictorError
 
 __all__ = ["EKNN", "EKNNError", "FORMAT", "FORMAT_VERSION"]
 
@@ -137,7 +138,7 @@ MAX_CLASSES = 24
 _PARAMS = ("n_classes", "k", "alpha", "beta", "optimize", "max_train", "seed", "standardize")
 
 
-class EKNNError(EvidenceError, ValueError):
+class EKNNError(PredictorError):
     """Input the EK-NN classifier cannot work with (bad shapes, values, labels, files)."""
 
 

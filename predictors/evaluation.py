@@ -44,7 +44,7 @@ from typing import Any
 import numpy as np
 from scipy import stats as _sps
 
-from evidence.exceptions import EvidenceError
+from predictors.exceptions import PredictorError
 from predictors.parallel import BACKENDS, run_folds
 from predictors.segments import Segments
 
@@ -78,7 +78,7 @@ TAUS: tuple[float, ...] = tuple(round(0.1 * k, 1) for k in range(1, 11))
 _EPS = 1e-9
 
 
-class EvaluationError(EvidenceError, ValueError):
+class EvaluationError(PredictorError):
     """Segments, folds, τ or a model's output that cannot be evaluated as asked."""
 
 

@@ -49,7 +49,8 @@ from torch import nn
 
 from evidence.files import atomic_write
 from evidence import Frame, Mass
-from evidence.exceptions import EvidenceError, NotFittedError
+from evidence.exceptions import NotFittedError
+from predictors.exceptions import PredictorError
 from evidence.sources import EvidenceSource, FusionState
 
 __all__ = ["LSTMSource", "ModelFileError", "RELIABILITY_METHODS", "toy_segments"]
@@ -65,7 +66,7 @@ _CONFIG_NAME = "lstm.json"
 _SINGLETONS = [1 << np.arange(n) for n in range(17)]  # bitmask of {frame[k]} for k < n
 
 
-class ModelFileError(EvidenceError, ValueError):
+class ModelFileError(PredictorError):
     """A saved model file is unreadable, corrupted, or does not match its configuration.
 
     Attributes

@@ -73,7 +73,8 @@ import numpy as np
 
 from evidence.files import atomic_write
 from evidence import Frame, Mass
-from evidence.exceptions import EvidenceError, NotFittedError
+from evidence.exceptions import NotFittedError
+from predictors.exceptions import PredictorError
 from evidence.sources import EvidenceSource, FusionState
 
 __all__ = ["STATISTICS", "MODELS", "prefix_statistics", "feature_names", "seen_counts",
@@ -97,7 +98,7 @@ _SOURCE_CLASSES = {"PrefixStatsSource": "predictors.prefix_stats",
                    "EKNNSource": "predictors.eknn_source"}
 
 
-class PrefixStatsError(EvidenceError, ValueError):
+class PrefixStatsError(PredictorError):
     """Input that the prefix statistics (or a source built on them) cannot be used with."""
 
 

@@ -55,7 +55,7 @@ from typing import Any
 
 import numpy as np
 
-from evidence.exceptions import EvidenceError
+from predictors.exceptions import PredictorError
 from evidence.files import atomic_write
 
 __all__ = ["Segments", "InvalidSegmentsError", "KEYS", "FORMAT"]
@@ -71,7 +71,7 @@ FORMAT = "earlyturn.segments/1"
 _GROUP_COLUMNS = ("subject", "trial", "y", "instrument")
 
 
-class InvalidSegmentsError(EvidenceError, ValueError):
+class InvalidSegmentsError(PredictorError):
     """A segments file or array set that does not meet the format.
 
     Attributes

@@ -71,13 +71,13 @@ from typing import Any
 import numpy as np
 from scipy import stats as _sps
 
-from evidence.exceptions import EvidenceError
+from predictors.exceptions import PredictorError
 
 __all__ = ["StatsInputError", "AnovaRow", "AnovaResult", "TukeyPair", "TukeyResult",
            "block_anova", "tukey_hsd", "long_table", "compare_methods", "fold_summary_anova"]
 
 
-class StatsInputError(EvidenceError, ValueError):
+class StatsInputError(PredictorError):
     """A table that the ANOVA or Tukey's test cannot be run on."""
 
 

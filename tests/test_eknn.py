@@ -14,7 +14,8 @@ from hypothesis.extra import numpy as hnp
 from scipy.optimize import check_grad
 
 import evidence as ev
-from evidence.exceptions import EvidenceError, NotFittedError
+from evidence.exceptions import NotFittedError
+from predictors.exceptions import PredictorError
 from predictors.eknn import EKNN, EKNNError, _LOOObjective, _neighbours
 
 ALPHA = 0.95
@@ -369,7 +370,7 @@ def test_constructor_errors_name_parameter_and_values(kwargs, words):
         EKNN(**kwargs)
     for word in words:
         assert word in str(info.value)
-    assert isinstance(info.value, ValueError) and isinstance(info.value, EvidenceError)
+    assert isinstance(info.value, ValueError) and isinstance(info.value, PredictorError)
 
 
 @pytest.mark.parametrize("Z, y, w, words", [

@@ -1,10 +1,11 @@
 """Errors raised by :mod:`earlyturn.data`, one place, hierarchy here.
 
 Each names the file and the item (stream, channel, event row, key) that is
-wrong, and subclasses :class:`ValueError` so that ``except ValueError`` keeps
-working::
+wrong, and subclasses :class:`~earlyturn.errors.EarlyturnError` (the base of
+every application error, a :class:`ValueError`) so that ``except ValueError``
+keeps working::
 
-    DataError(ValueError)            base; .path and .item
+    DataError(EarlyturnError)        base; .path and .item
     ├── XDFError                     corrupt or truncated XDF, bad stream header
     ├── RecordingError               missing stream or channel, wrong channel count
     ├── EventsError                  events outside the recording, overlapping, unknown state
@@ -15,10 +16,12 @@ from __future__ import annotations
 
 import os
 
+from earlyturn.errors import EarlyturnError
+
 __all__ = ["DataError", "XDFError", "RecordingError", "EventsError", "DatasetError"]
 
 
-class DataError(ValueError):
+class DataError(EarlyturnError):
     """A file of recordings or a dataset is not what it must be.
 
     Parameters

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from earlyturn.data.channels import STREAM_ORDER, STREAMS, StreamSpec
+from earlyturn.errors import EarlyturnError
 
 __all__ = ["OUTPUT_NAME", "LiveError", "StreamSelector", "LiveConfig"]
 
@@ -24,7 +25,7 @@ __all__ = ["OUTPUT_NAME", "LiveError", "StreamSelector", "LiveConfig"]
 OUTPUT_NAME: str = "earlyturn-belief"
 
 
-class LiveError(ValueError):
+class LiveError(EarlyturnError):
     """The live path cannot run: a stream that does not match its spec, a bad option.
 
     Raised for what a user can fix (stream names, channel labels, config file);
