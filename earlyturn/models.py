@@ -37,7 +37,6 @@ References
 from __future__ import annotations
 
 import json
-import os
 import zlib
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
@@ -47,6 +46,7 @@ from typing import Any
 import numpy as np
 
 from earlyturn.configs import ModelConfig, get_config
+from evidence.files import atomic_write_text
 from earlyturn.errors import EarlyturnError
 
 __all__ = [
@@ -763,7 +763,8 @@ class FusionModel(_Model):
         }
         if self.config.combiner == "learned":
             self.ensure_stack().save(d / "stack")
-        _atomic_write(d / "manifest.json", json.dumps(manifest, indent=2, default=_jsonable))
+        atomic_write_text(d / "manifest.json", json.dumps(manifest, indent=2,
+                                                           default=_jsonable))
         return d
 
 
@@ -860,10 +861,8 @@ def _jsonable(o: Any) -> Any:
     raise TypeError(f"not JSON-serialisable: {type(o).__name__}")
 
 
-def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
+#: The old private writer's name: earlyturn.stack imports it (evidence.files.atomic_write_text).
+_atomic_write = atomic_write_text
 
 
 def make_model(config: ModelConfig | str) -> _Model:

@@ -39,7 +39,7 @@ the replay shows what the fused belief does between and across requests.
 from __future__ import annotations
 
 import csv
-import os
+import io
 import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -204,25 +204,23 @@ class ReplayResult:
 
     def to_csv(self, path: str | Path) -> Path:
         """Write one row per frame: time, truth, decision, conflict, bel/pl per hypothesis,
-        dropped flag per sensor. Written to a temporary name, then renamed."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        dropped flag per sensor (:func:`evidence.files.atomic_write_text`: nothing partial)."""
+        from evidence.files import atomic_write_text
+
         cols = ["time", "truth", "decision", "conflict"]
         cols += [f"bel_{h}" for h in self.hypotheses] + [f"pl_{h}" for h in self.hypotheses]
         cols += [f"dropped_{s}" for s in self.sensors]
-        with tmp.open("w", newline="", encoding="utf-8") as fh:
-            w = csv.writer(fh)
-            w.writerow(cols)
-            for t in range(self.n_frames):
-                row = [f"{self.times[t]:.3f}", int(self.truth[t]), int(self.decision[t]),
-                       f"{self.conflict[t]:.6f}"]
-                row += [f"{self.belief[h][t]:.6f}" for h in self.hypotheses]
-                row += [f"{self.plausibility[h][t]:.6f}" for h in self.hypotheses]
-                row += [int(self.dropped[s][t]) for s in self.sensors]
-                w.writerow(row)
-        os.replace(tmp, path)
-        return path
+        buf = io.StringIO()
+        w = csv.writer(buf)
+        w.writerow(cols)
+        for t in range(self.n_frames):
+            row = [f"{self.times[t]:.3f}", int(self.truth[t]), int(self.decision[t]),
+                   f"{self.conflict[t]:.6f}"]
+            row += [f"{self.belief[h][t]:.6f}" for h in self.hypotheses]
+            row += [f"{self.plausibility[h][t]:.6f}" for h in self.hypotheses]
+            row += [int(self.dropped[s][t]) for s in self.sensors]
+            w.writerow(row)
+        return atomic_write_text(path, buf.getvalue(), parents=True)
 
     def requests(self) -> list[tuple[float, float]]:
         """True request periods (seconds)."""

@@ -17,12 +17,13 @@ from __future__ import annotations
 import datetime as _dt
 import json
 import math
-import os
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from evidence.files import atomic_write, atomic_write_text
 
 __all__ = [
     "RESULTS_FORMAT",
@@ -150,21 +151,11 @@ def build_results(summary: dict[str, Any], dataset: dict[str, Any],
     return _plain(doc)
 
 
-def _atomic_write(path: Path, data: bytes | str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    if isinstance(data, str):
-        tmp.write_text(data, encoding="utf-8")
-    else:
-        tmp.write_bytes(data)
-    os.replace(tmp, path)
-
-
 def write_results(doc: dict[str, Any], directory: str | Path) -> Path:
     """Write ``results.json`` atomically; returns its path."""
     path = Path(directory) / "results.json"
-    _atomic_write(path, json.dumps(doc, indent=2, allow_nan=False) + "\n")
-    return path
+    return atomic_write_text(path, json.dumps(doc, indent=2, allow_nan=False) + "\n",
+                             parents=True)
 
 
 def write_predictions(summary: dict[str, Any], directory: str | Path, n_segments: int) -> Path:
@@ -190,12 +181,8 @@ def write_predictions(summary: dict[str, Any], directory: str | Path, n_segments
                     arrays[key] = np.full((n_segments, n_taus), -1, dtype=np.int64)
                 arrays[key][te] = p
     arrays["fold"] = fold_of
-    path = Path(directory) / "predictions.npz"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".predictions.{os.getpid()}.tmp.npz")
-    np.savez_compressed(tmp, **arrays)
-    os.replace(tmp, path)
-    return path
+    return atomic_write(Path(directory) / "predictions.npz",
+                        lambda f: np.savez_compressed(f, **arrays), parents=True)
 
 
 def read_results(path: str | Path) -> dict[str, Any]:
@@ -532,12 +519,11 @@ def _plt() -> Any:
 
 
 def _save(fig: Any, path: Path) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
-    fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png")
-    _plt().close(fig)
-    os.replace(tmp, path)
-    return path
+    try:
+        return atomic_write(path, lambda f: fig.savefig(f, dpi=110, bbox_inches="tight",
+                                                        format="png"), parents=True)
+    finally:
+        _plt().close(fig)
 
 
 def plot_f1(doc: dict[str, Any], names: Sequence[str], path: Path, title: str,
@@ -712,9 +698,7 @@ def write_report(doc: dict[str, Any], directory: str | Path,
     d.mkdir(parents=True, exist_ok=True)
     write_results(doc, d)
     figs = [str(p) for p in draw_figures(doc, d)] + [str(p) for p in extra_figures]
-    path = d / "report.md"
-    _atomic_write(path, render_markdown(doc, figs))
-    return path
+    return atomic_write_text(d / "report.md", render_markdown(doc, figs))
 
 
 def render(directory: str | Path) -> Path:

@@ -143,3 +143,51 @@ def test_stream_sim_log_writer(tmp_path, disk_full):
     with pytest.raises(OSError, match="No space"):
         log.save(tmp_path / "log2.npz")
     _only(tmp_path, "log")
+
+
+def test_report_writers(tmp_path, disk_full):
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    from earlyturn import report
+
+    assert report.write_results({"a": 1}, tmp_path).name == "results.json"
+    before = (tmp_path / "results.json").read_bytes()
+    disk_full(4)
+    with pytest.raises(OSError, match="No space"):
+        report.write_results({"a": 2, "b": list(range(50))}, tmp_path)
+    with pytest.raises(OSError, match="No space"):
+        report.write_predictions({"taus": [0.5, 1.0], "configs": {}}, tmp_path, 3)
+    fig = plt.figure()
+    plt.plot([0, 1])
+    with pytest.raises(OSError, match="No space"):
+        report._save(fig, tmp_path / "f1.png")
+    assert not plt.fignum_exists(fig.number)  # closed all the same
+    assert (tmp_path / "results.json").read_bytes() == before
+    _only(tmp_path, "results.json")
+
+
+def test_replay_csv_writer(tmp_path, disk_full):
+    from earlyturn.replay import ReplayResult
+
+    T = 40
+    res = ReplayResult(times=np.arange(T) / 20, belief={"operating": np.zeros(T),
+                                                       "requesting": np.ones(T)},
+                       plausibility={"operating": np.zeros(T), "requesting": np.ones(T)},
+                       conflict=np.zeros(T), decision=np.ones(T, int), truth=np.ones(T, int),
+                       dropped={"myo": np.zeros(T, bool)}, sensors=["myo"], recording="r")
+    text = res.to_csv(tmp_path / "out" / "r.csv").read_bytes()
+    assert text.startswith(b"time,truth,decision,conflict,") and text.count(b"\r\n") == T + 1
+    disk_full(100)
+    with pytest.raises(OSError, match="No space"):
+        res.to_csv(tmp_path / "out" / "r.csv")
+    assert (tmp_path / "out" / "r.csv").read_bytes() == text
+    _only(tmp_path / "out", "r.csv")
+
+
+def test_the_models_old_writer_name_is_the_one_writer():
+    from earlyturn.models import _atomic_write  # earlyturn.stack imports this name
+
+    assert _atomic_write is evidence.files.atomic_write_text
