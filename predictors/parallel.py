@@ -2,7 +2,12 @@
 
 One function, :func:`run_folds`, maps ``fn`` over ``items`` and returns the
 results in the order of ``items`` whatever order they finish in, so every
-backend gives the same list. ``shared`` is an object every call needs (the
+backend gives the same list. It is the project's one parallel map with
+progress: the folds of ``cross_validate`` and of the experiments, the trials
+of the simulator, the recordings that ``segment_dataset``, ``earlyturn info``
+and the robustness sets align. (The thread pools inside ``predictors.dtw``
+and ``predictors.eknn`` split one numeric kernel over cores and stay there:
+``docs/architecture.md``.) ``shared`` is an object every call needs (the
 whole segments set, say): it is sent once — memory-mapped by joblib, scattered
 (broadcast) to the workers by Dask — instead of once per item.
 
@@ -27,13 +32,16 @@ import warnings
 from collections.abc import Callable, Sequence
 from typing import Any
 
-__all__ = ["run_folds", "BACKENDS", "Progress"]
+__all__ = ["run_folds", "BACKENDS", "Progress", "OnResult"]
 
 #: Backends understood by :func:`run_folds`.
 BACKENDS = ("joblib", "dask")
 
 #: A progress callback: ``progress(done, total)`` after each finished job.
 Progress = Callable[[int, int], None]
+
+#: A result callback: ``on_result(index, result)`` as each result comes, in item order.
+OnResult = Callable[[int, Any], None]
 
 _NO_SHARED = object()
 
@@ -43,7 +51,7 @@ def _call(fn: Callable[..., Any], has_shared: bool, shared: Any, item: Any) -> A
     return fn(shared, item) if has_shared else fn(item)
 
 
-def _make_progress(progress: bool | Progress | None, total: int, label: str
+def _make_progress(progress: bool | Progress | None, total: int, label: str, transient: bool
                    ) -> tuple[Progress | None, Callable[[], None]]:
     """A callback and a closer; ``True`` draws a rich progress bar on stderr."""
     if progress is None or progress is False:
@@ -53,7 +61,7 @@ def _make_progress(progress: bool | Progress | None, total: int, label: str
     if progress is True:
         from rich.progress import Progress as RichProgress
 
-        bar = RichProgress(transient=False)
+        bar = RichProgress(transient=transient)
         task = bar.add_task(label, total=total)
         bar.start()
         return (lambda done, _total: bar.update(task, completed=done)), bar.stop
@@ -64,7 +72,8 @@ def _make_progress(progress: bool | Progress | None, total: int, label: str
 def run_folds(fn: Callable[..., Any], items: Sequence[Any], backend: str = "joblib",
               n_jobs: int | None = 1, scheduler: Any = None, *, shared: Any = _NO_SHARED,
               prefer: str = "processes", progress: bool | Progress | None = None,
-              label: str = "folds") -> list[Any]:
+              label: str = "folds", transient: bool = False,
+              on_result: OnResult | None = None) -> list[Any]:
     """Apply ``fn`` to every item, in parallel, and return the results in item order.
 
     Parameters
@@ -90,6 +99,11 @@ def run_folds(fn: Callable[..., Any], items: Sequence[Any], backend: str = "jobl
         ``True`` for a rich progress bar, or ``progress(done, total)``.
     label : str
         Text of the progress bar.
+    transient : bool
+        Remove the progress bar when done (default: it stays on the screen).
+    on_result : callable, optional
+        ``on_result(index, result)`` for each result as it comes, in item
+        order, before ``progress`` is told (to stream results somewhere).
 
     Returns
     -------
@@ -109,6 +123,10 @@ def run_folds(fn: Callable[..., Any], items: Sequence[Any], backend: str = "jobl
     [3, 1, 2]
     >>> run_folds(pow, [1, 2, 3], shared=2)
     [2, 4, 8]
+    >>> run_folds(abs, [-1, -2], on_result=lambda i, r: print(i, r))
+    0 1
+    1 2
+    [1, 2]
     """
     if backend not in BACKENDS:
         raise ValueError(f"The 'backend' parameter of run_folds must be one of {list(BACKENDS)}; "
@@ -123,25 +141,31 @@ def run_folds(fn: Callable[..., Any], items: Sequence[Any], backend: str = "jobl
     has_shared = shared is not _NO_SHARED
     if not has_shared:
         shared = None
-    callback, close = _make_progress(progress, len(items), label)
+    ticks, close = _make_progress(progress, len(items), label, transient)
+    total = len(items)
+
+    def done(i: int, result: Any) -> None:
+        if on_result is not None:
+            on_result(i, result)
+        if ticks is not None:
+            ticks(i + 1, total)
+
     try:
         if backend == "joblib":
-            return _run_joblib(fn, items, n_jobs, has_shared, shared, prefer, callback)
-        return _run_dask(fn, items, scheduler, has_shared, shared, callback)
+            return _run_joblib(fn, items, n_jobs, has_shared, shared, prefer, done)
+        return _run_dask(fn, items, scheduler, has_shared, shared, done)
     finally:
         close()
 
 
 def _run_joblib(fn: Callable[..., Any], items: list[Any], n_jobs: int | None,
                 has_shared: bool, shared: Any,
-                prefer: str, callback: Progress | None) -> list[Any]:
-    total = len(items)
-    if n_jobs == 1 or total <= 1:
+                prefer: str, done: OnResult) -> list[Any]:
+    if n_jobs == 1 or len(items) <= 1:
         out = []
         for i, item in enumerate(items):
             out.append(_call(fn, has_shared, shared, item))
-            if callback:
-                callback(i + 1, total)
+            done(i, out[-1])
         return out
     from joblib import Parallel, delayed
 
@@ -156,14 +180,12 @@ def _run_joblib(fn: Callable[..., Any], items: list[Any], n_jobs: int | None,
         for i, result in enumerate(parallel(delayed(_call)(fn, has_shared, shared, item)
                                             for item in items)):
             out.append(result)
-            if callback:
-                callback(i + 1, total)
+            done(i, result)
     return out
 
 
 def _run_dask(fn: Callable[..., Any], items: list[Any], scheduler: Any, has_shared: bool,
-              shared: Any,
-              callback: Progress | None) -> list[Any]:
+              shared: Any, done: OnResult) -> list[Any]:
     try:
         from distributed import Client, get_client
     except ImportError as exc:  # pragma: no cover - depends on the environment
@@ -190,10 +212,9 @@ def _run_dask(fn: Callable[..., Any], items: list[Any], scheduler: Any, has_shar
                    for item in items]
         results: list[Any] = []
         # Collected in item order (the progress bar advances in that order too).
-        for done, future in enumerate(futures, start=1):
+        for i, future in enumerate(futures):
             results.append(future.result())
-            if callback:
-                callback(done, len(items))
+            done(i, results[-1])
         return results
     finally:
         if own:

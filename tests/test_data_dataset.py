@@ -203,3 +203,30 @@ def test_cli_verbs(small, tmp_path):
     assert r.exit_code == 2 and "exists" in r.output
     r = runner.invoke(app, ["info", str(tmp_path)])
     assert r.exit_code == 2 and "dataset_description.json" in r.output.replace("\n", "")  # rich wraps paths
+
+
+def test_trials_and_recordings_in_parallel_equal_the_serial_run(small, segfile, tmp_path):
+    """simulate and segment_dataset map through predictors.parallel.run_folds: two loky
+    processes give the files of one process, and on_trial still sees every trial."""
+    seen = []
+    par = simulate(tmp_path / "par", subjects=2, trials=2, seed=4, params=SHORT, n_jobs=2,
+                   on_trial=seen.append)
+    assert [(t["subject"], t["run"]) for t in seen] == [("sub-01", 1), ("sub-01", 2),
+                                                         ("sub-02", 1), ("sub-02", 2)]
+    for e in open_dataset(small):
+        rel = e.path.relative_to(small)
+        assert (par / rel).read_bytes() == e.path.read_bytes(), rel
+    seg2 = segment_dataset(par, tmp_path / "seg2.npz", n_jobs=2)
+    assert Segments.load(seg2) == Segments.load(segfile)
+
+
+def test_info_without_dropout_reads_only_the_events(small):
+    from earlyturn.commands.data import dataset_info
+
+    full, quick = dataset_info(small), dataset_info(small, dropout=False)
+    assert "dropout_percent" in full and "dropout_percent" not in quick
+    # durations: the recording's own without --no-dropout, the events' last end with it
+    other = ("dropout_percent", "trial_minutes")
+    assert {k: v for k, v in full.items() if k not in other} == {
+        k: v for k, v in quick.items() if k not in other}
+    assert set(full["dropout_percent"]) == {"myo", "epoc", "kinect"}

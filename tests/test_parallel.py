@@ -41,13 +41,30 @@ def test_run_folds_joblib_parallel_equals_serial(prefer):
     assert run_folds(_square_plus, items, n_jobs=2, prefer=prefer, shared={"offset": 3}) == serial
 
 
+@pytest.mark.parametrize("n_jobs, prefer", [(1, "processes"), (2, "processes"), (2, "threads")])
+def test_run_folds_streams_results_and_progress_in_item_order(n_jobs, prefer):
+    seen, ticks = [], []
+    got = run_folds(_square_plus, range(5), n_jobs=n_jobs, prefer=prefer, shared={"offset": 1},
+                    on_result=lambda i, r: seen.append((i, r)),
+                    progress=lambda d, t: ticks.append((d, t, len(seen))))
+    assert got == [1, 2, 5, 10, 17] and seen == list(enumerate(got))
+    assert ticks == [(d, 5, d) for d in range(1, 6)]  # each result is handed out first
+
+
+def test_run_folds_progress_bar_can_be_transient(capsys):
+    assert run_folds(abs, [-1, -2], progress=True, label="aligning", transient=True) == [1, 2]
+    assert run_folds(abs, [], progress=True) == []
+
+
 def test_run_folds_dask_equals_joblib(cluster):
     items = list(range(9))
     expected = run_folds(_square_plus, items, shared={"offset": 2})
     ticks = []
+    seen = []
     got = run_folds(_square_plus, items, backend="dask", scheduler=cluster.scheduler_address,
-                    shared={"offset": 2}, progress=lambda d, t: ticks.append(d))
-    assert got == expected and ticks == list(range(1, 10))
+                    shared={"offset": 2}, progress=lambda d, t: ticks.append(d),
+                    on_result=lambda i, r: seen.append(i))
+    assert got == expected and ticks == list(range(1, 10)) and seen == list(range(9))
     with distributed.Client(cluster.scheduler_address, set_as_default=False) as client:
         assert run_folds(operator.neg, [1, 2], backend="dask", scheduler=client) == [-1, -2]
         # The caller's client stays open.

@@ -232,16 +232,11 @@ def simulated_segments(work: Path, groups: Sequence[SimGroup], *, base: dict[str
         entries += [(rename[e.subject], e.run, str(e.path)) for e in ds]
     _say(f"    aligning {len(entries)} recordings at 20 Hz")
     t0 = time.perf_counter()
-    if jobs == 1:
-        aligned = []
-        for i, (_, _, path) in enumerate(entries):
-            aligned.append(_align_path(path))
-            if progress:
-                _say(f"      {i + 1}/{len(entries)} ({time.perf_counter() - t0:.0f} s)")
-    else:
-        from joblib import Parallel, delayed
+    from predictors.parallel import run_folds
 
-        aligned = Parallel(n_jobs=jobs)(delayed(_align_path)(p) for _, _, p in entries)
+    aligned = run_folds(_align_path, [p for _, _, p in entries], n_jobs=jobs, progress=(
+        (lambda done, total: _say(f"      {done}/{total} ({time.perf_counter() - t0:.0f} s)"))
+        if progress else None))
     arrays = segment_arrays([(s, r, a) for (s, r, _), a in zip(entries, aligned)])
     seg = Segments(**arrays)
     if not keep_recordings:

@@ -65,6 +65,15 @@ def segment_cmd(
     console.print(f"wrote {path}: {Segments.load(path)!r}")
 
 
+def _recording_summary(path: Path) -> tuple:
+    """``(events, duration in s, share of frames without data per sensor)`` of one recording."""
+    from earlyturn.data.framing import align
+    from earlyturn.data.recordings import read_recording
+
+    rec = read_recording(path)
+    return rec.events, rec.duration, align(rec).dropout.mean(axis=0)
+
+
 def dataset_info(dataset: Path, *, dropout: bool = True, progress: bool = False) -> dict:
     """Summary of a dataset: subjects, trials, counts, durations, channels, dropout.
 
@@ -79,42 +88,27 @@ def dataset_info(dataset: Path, *, dropout: bool = True, progress: bool = False)
     """
     import numpy as np
 
-    from earlyturn.data.framing import align
     from earlyturn.data.channels import CHANNELS, SENSORS, channel_sensors
     from earlyturn.data.dataset import open_dataset
-    from earlyturn.data.recordings import read_events, read_recording
+    from earlyturn.data.recordings import read_events
+    from predictors.parallel import run_folds
 
     ds = open_dataset(dataset)
+    if dropout:
+        rows = run_folds(_recording_summary, [e.path for e in ds], progress=progress,
+                         label="aligning recordings", transient=True)
+    else:
+        rows = [(ev, float(ev.end.max()) if len(ev) else 0.0, None)
+                for ev in (read_events(e.events_path) for e in ds)]
     per_trial, durs, req_d, instr = [], [], [], {}
-    drops = []
-    bar = None
-    if progress and dropout:
-        from rich.progress import Progress
-
-        bar = Progress(transient=True)
-        bar.start()
-        task = bar.add_task("aligning recordings", total=len(ds))
-    try:
-        for e in ds:
-            if dropout:
-                rec = read_recording(e.path)
-                ev, dur = rec.events, rec.duration
-                a = align(rec)
-                drops.append(a.dropout.mean(axis=0))
-                if bar is not None:
-                    bar.advance(task)
-            else:
-                ev = read_events(e.events_path)
-                dur = float(ev.end.max()) if len(ev) else 0.0
-            req = ev.select("requesting")
-            per_trial.append(len(req))
-            durs.append(dur / 60.0)
-            req_d += req.duration.tolist()
-            for n in req.instrument:
-                instr[n] = instr.get(n, 0) + 1
-    finally:
-        if bar is not None:
-            bar.stop()
+    drops = [d for _, _, d in rows if d is not None]
+    for ev, dur, _ in rows:
+        req = ev.select("requesting")
+        per_trial.append(len(req))
+        durs.append(dur / 60.0)
+        req_d += req.duration.tolist()
+        for n in req.instrument:
+            instr[n] = instr.get(n, 0) + 1
 
     def mmm(x):
         return (float(np.min(x)), float(np.median(x)), float(np.max(x))) if len(x) else ()

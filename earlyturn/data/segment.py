@@ -184,7 +184,8 @@ def segment_arrays(items: Sequence[tuple[str, int, Aligned]], *,
     }
 
 
-def _align_one(path: Path, rate: float, allow_missing: bool = False) -> Aligned:
+def _align_one(options: tuple[float, bool], path: Path) -> Aligned:
+    rate, allow_missing = options
     return align(read_recording(path, allow_missing=allow_missing), rate=rate)
 
 
@@ -227,30 +228,12 @@ def segment_dataset(dataset: str | os.PathLike | Dataset, out: str | os.PathLike
     if not len(ds):
         raise DatasetError(ds.root, "recordings", "the dataset has none (no "
                            "sub-XX/sub-XX_run-N_recording.xdf)")
+    from predictors.parallel import run_folds
+
     entries = list(ds)
-    aligned: list[Aligned] = []
-    bar = None
-    if progress:
-        from rich.progress import Progress
-
-        bar = Progress(transient=True)
-        bar.start()
-        task = bar.add_task("aligning recordings", total=len(entries))
-    try:
-        if n_jobs == 1:
-            it = (_align_one(e.path, rate, allow_missing) for e in entries)
-        else:
-            from joblib import Parallel, delayed
-
-            it = Parallel(n_jobs=n_jobs, return_as="generator")(
-                delayed(_align_one)(e.path, rate, allow_missing) for e in entries)
-        for a in it:
-            aligned.append(a)
-            if bar is not None:
-                bar.advance(task)
-    finally:
-        if bar is not None:
-            bar.stop()
+    aligned: list[Aligned] = run_folds(_align_one, [e.path for e in entries], n_jobs=n_jobs,
+                                       shared=(rate, allow_missing), progress=progress,
+                                       label="aligning recordings", transient=True)
     try:
         arrays = segment_arrays([(e.subject, e.run, a) for e, a in zip(entries, aligned)],
                                 operating_ratio=operating_ratio,

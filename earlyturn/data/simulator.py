@@ -886,31 +886,15 @@ def simulate(out: str | os.PathLike, subjects: int = 2, trials: int = 1, seed: i
     return out
 
 
+def _run_job(shared: tuple[Path, SimulatorParams], job: tuple) -> dict:
+    tmp, p = shared
+    return _run_one(tmp, *job, p)
+
+
 def _run_jobs(tmp: Path, jobs: list, p: SimulatorParams, n_jobs: int, progress: bool,
               on_trial: Callable[[dict], None] | None) -> list[dict]:
-    results: list[dict] = []
-    bar = None
-    if progress:
-        from rich.progress import Progress
+    from predictors.parallel import run_folds
 
-        bar = Progress(transient=True)
-        bar.start()
-        task = bar.add_task("simulating trials", total=len(jobs))
-    try:
-        if n_jobs == 1:
-            it = (_run_one(tmp, *j, p) for j in jobs)
-        else:
-            from joblib import Parallel, delayed
-
-            it = Parallel(n_jobs=n_jobs, return_as="generator")(
-                delayed(_run_one)(tmp, *j, p) for j in jobs)
-        for res in it:
-            results.append(res)
-            if on_trial is not None:
-                on_trial(res)
-            if bar is not None:
-                bar.advance(task)
-    finally:
-        if bar is not None:
-            bar.stop()
-    return results
+    return run_folds(_run_job, jobs, n_jobs=n_jobs, shared=(tmp, p), progress=progress,
+                     label="simulating trials", transient=True,
+                     on_result=None if on_trial is None else lambda _i, res: on_trial(res))
