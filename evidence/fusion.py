@@ -360,10 +360,12 @@ class Fusion:
                          node_color=[colours[g.nodes[n]["kind"]] for n in g.nodes], arrows=True)
         ax.set_axis_off()
         fig.tight_layout()
-        path = Path(path)
-        fig.savefig(path, format="png", dpi=100)
-        plt.close(fig)
-        return path
+        from evidence.files import atomic_write
+
+        try:
+            return atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=100))
+        finally:
+            plt.close(fig)
 
     def __repr__(self) -> str:
         nodes = ", ".join(f"{n}={self._graph.nodes[n]['rule']}({', '.join(self._inputs(n))})" for n in self._order)

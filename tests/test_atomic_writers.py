@@ -191,3 +191,16 @@ def test_the_models_old_writer_name_is_the_one_writer():
     from earlyturn.models import _atomic_write  # earlyturn.stack imports this name
 
     assert _atomic_write is evidence.files.atomic_write_text
+
+
+def test_the_fusion_topology_drawing(tmp_path, disk_full):
+    import evidence as ev
+
+    f = ev.Frame(["operating", "requesting"])
+    fusion = ev.Fusion(f, [ev.ConstantSource("a", f, {"requesting": 0.3, f: 0.7}),
+                           ev.ConstantSource("b", f, {"operating": 0.2, f: 0.8})])
+    assert fusion.draw(tmp_path / "t.png").read_bytes()[:4] == b"\x89PNG"
+    disk_full(16)
+    with pytest.raises(OSError, match="No space"):
+        fusion.draw(tmp_path / "u.png")
+    _only(tmp_path, "t.png")
