@@ -139,6 +139,15 @@ def _ragged(rng, n, c, lo=2, hi=9):
     return [rng.normal(size=(int(rng.integers(lo, hi)), c)) for _ in range(n)]
 
 
+def _padded(segs):
+    """The ragged segments as one NaN-padded ``(N, L_max, C)`` array, and their lengths."""
+    lens = np.array([len(s) for s in segs])
+    pad = np.full((len(segs), lens.max(), segs[0].shape[1]), np.nan)
+    for i, s in enumerate(segs):
+        pad[i, : len(s)] = s
+    return pad, lens
+
+
 @pytest.mark.parametrize("n_jobs", [1, 2, 3])
 def test_pairwise_equals_distance_for_ragged_list(n_jobs):
     rng = np.random.default_rng(1)
@@ -153,10 +162,7 @@ def test_pairwise_equals_distance_for_ragged_list(n_jobs):
 def test_pairwise_padded_equals_list():
     rng = np.random.default_rng(2)
     segs = _ragged(rng, 6, 3)
-    lens = np.array([len(s) for s in segs])
-    pad = np.full((6, lens.max(), 3), np.nan)
-    for i, s in enumerate(segs):
-        pad[i, : len(s)] = s
+    pad, lens = _padded(segs)
     np.testing.assert_array_equal(dtw.pairwise(pad, lens), dtw.pairwise(segs))
     np.testing.assert_array_equal(dtw.pairwise(pad, lens, window=3), dtw.pairwise(segs, window=3))
 
@@ -171,10 +177,7 @@ def test_pairwise_small_inputs():
 def test_prefix_distances_many_equals_single(open_end, n_jobs):
     rng = np.random.default_rng(3)
     segs = _ragged(rng, 5, 2)
-    lens = np.array([len(s) for s in segs])
-    pad = np.full((5, lens.max(), 2), np.nan)
-    for i, s in enumerate(segs):
-        pad[i, : len(s)] = s
+    pad, lens = _padded(segs)
     templates = _ragged(rng, 3, 2)
     got = dtw.prefix_distances_many(pad, lens, templates, open_end=open_end, n_jobs=n_jobs)
     assert got.shape == (5, 3, lens.max())
@@ -316,10 +319,7 @@ def test_pairwise_many_lane_groups_equal_scalar_distance(window):
 def test_prefix_many_lane_groups_equal_scalar_kernel(open_end, window):
     rng = np.random.default_rng(10)
     segs = _ragged(rng, 19, 2, lo=1, hi=10)
-    lens = np.array([len(s) for s in segs])
-    pad = np.full((19, lens.max(), 2), np.nan)
-    for i, s in enumerate(segs):
-        pad[i, : len(s)] = s
+    pad, lens = _padded(segs)
     templates = _ragged(rng, 3, 2, lo=1, hi=8)
     got = dtw.prefix_distances_many(pad, lens, templates, open_end=open_end, window=window)
     for i, s in enumerate(segs):

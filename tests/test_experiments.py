@@ -99,15 +99,7 @@ def test_at_taus_picks_the_prefix_frame():
     assert got.tolist() == [[0, 4, 9], [10, 11, 13]]
 
 
-# --- bad input: a clear error before any training ------------------------------------------
-
-@pytest.fixture
-def no_training(monkeypatch):
-    def boom(*a, **k):
-        raise AssertionError("training started")
-    monkeypatch.setattr(X, "_run_task", boom)
-    monkeypatch.setattr(X, "make_model", boom)
-
+# --- bad input: a clear error before any training (fixture no_training: conftest.py) -------
 
 def test_one_subject_is_refused_before_training(no_training):
     seg = toy_segments(subjects=("a",))

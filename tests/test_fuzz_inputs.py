@@ -270,17 +270,20 @@ def test_padding_that_is_not_nan(tmp_path, data, value):
     assert f"segment {i}" in str(err) and "padding" in str(err)
 
 
+@pytest.mark.parametrize("key, values", [
+    ("lengths", [0, -1, 13, 2**31, 2**63 - 1, -2**63, 1e300, -1e300, 0.5, np.nan, np.inf]),
+    ("y", [-1, -2**63, 0.5, 1e300, np.nan, -np.inf]),
+])
 @FUZZ
-@given(data=st.data(),
-       value=st.sampled_from([0, -1, 13, 2**31, 2**63 - 1, -2**63, 1e300, -1e300, 0.5, np.nan,
-                              np.inf]))
-def test_lengths_out_of_range_or_not_integers(tmp_path, data, value):
+@given(data=st.data())
+def test_lengths_and_labels_out_of_range_or_not_integers(tmp_path, data, key, values):
+    value = data.draw(st.sampled_from(values), label="value")
     arrays = good_arrays()
-    lengths = arrays["lengths"].astype(np.float64 if isinstance(value, float) else np.int64)
-    i = data.draw(st.integers(0, len(lengths) - 1), label="segment")
-    lengths[i] = value
-    arrays["lengths"] = lengths
-    err = check_load_fails(write_npz(tmp_path / "len.npz", **arrays), "lengths")
+    a = arrays[key].astype(np.float64 if isinstance(value, float) else np.int64)
+    i = data.draw(st.integers(0, len(a) - 1), label="segment")
+    a[i] = value
+    arrays[key] = a
+    err = check_load_fails(write_npz(tmp_path / f"{key}.npz", **arrays), key)
     assert f"{i}" in str(err)
 
 
@@ -290,18 +293,6 @@ def test_lengths_beyond_int64(tmp_path, lengths):
     arrays = good_arrays()
     arrays["lengths"] = lengths
     check_load_fails(write_npz(tmp_path / "len.npz", **arrays), "lengths")
-
-
-@FUZZ
-@given(data=st.data(), value=st.sampled_from([-1, -2**63, 0.5, 1e300, np.nan, -np.inf]))
-def test_labels_out_of_range_or_not_integers(tmp_path, data, value):
-    arrays = good_arrays()
-    y = arrays["y"].astype(np.float64 if isinstance(value, float) else np.int64)
-    i = data.draw(st.integers(0, len(y) - 1), label="segment")
-    y[i] = value
-    arrays["y"] = y
-    err = check_load_fails(write_npz(tmp_path / "y.npz", **arrays), "y")
-    assert f"{i}" in str(err)
 
 
 @FUZZ
@@ -354,18 +345,6 @@ def cli():
     from earlyturn.cli import app
 
     return app
-
-
-@pytest.fixture
-def no_training(monkeypatch):
-    """Any attempt to build or fit a model fails the test: the doors must refuse first."""
-    from earlyturn import experiments as X
-
-    def boom(*a, **k):
-        raise AssertionError("training started")
-
-    monkeypatch.setattr(X, "_run_task", boom)
-    monkeypatch.setattr(X, "make_model", boom)
 
 
 def files_under(path: Path) -> list[str]:

@@ -154,13 +154,17 @@ def test_ewma_leading_missing_is_nan_then_starts_at_first_value():
 
 
 @pytest.mark.parametrize("lead", LEADS)
-def test_ewma_streaming_equals_batch(lead):
-    rng = np.random.default_rng(4)
-    x = random_signal(rng, lead, 15, 3, p_missing=0.25)
-    sm = EWMASmoother(alpha=0.2, max_gap=1)
+@pytest.mark.parametrize("make, seed, T, C, p, tol", [
+    (lambda: EWMASmoother(alpha=0.2, max_gap=1), 4, 15, 3, 0.25, dict(rtol=1e-12)),
+    (lambda: KalmanSmoother(process_var=0.2, max_gap=1), 7, 12, 2, 0.2,
+     dict(rtol=1e-10, atol=1e-12)),
+], ids=["ewma", "kalman"])
+def test_smoother_streaming_equals_batch(lead, make, seed, T, C, p, tol):
+    x = random_signal(np.random.default_rng(seed), lead, T, C, p_missing=p)
+    sm = make()
     sm.reset(lead)
-    stream = np.stack([sm.step(x[..., t, :]) for t in range(15)], axis=-2)
-    np.testing.assert_allclose(stream, sm.transform(x), rtol=1e-12, equal_nan=True)
+    stream = np.stack([sm.step(x[..., t, :]) for t in range(T)], axis=-2)
+    np.testing.assert_allclose(stream, sm.transform(x), equal_nan=True, **tol)
 
 
 @pytest.mark.parametrize("bad", [0.0, -0.1, 1.5, "a", True])
@@ -224,16 +228,6 @@ def test_kalman_smooths_noise():
     err_raw = np.abs(noisy - truth)[20:].mean()
     err_k = np.abs(kalman_smooth(noisy, process_var=1e-4, measurement_var=0.25) - truth)[20:].mean()
     assert err_k < 0.5 * err_raw
-
-
-@pytest.mark.parametrize("lead", LEADS)
-def test_kalman_streaming_equals_batch(lead):
-    rng = np.random.default_rng(7)
-    x = random_signal(rng, lead, 12, 2, p_missing=0.2)
-    ks = KalmanSmoother(process_var=0.2, max_gap=1)
-    ks.reset(lead)
-    stream = np.stack([ks.step(x[..., t, :]) for t in range(12)], axis=-2)
-    np.testing.assert_allclose(stream, ks.transform(x), rtol=1e-10, atol=1e-12, equal_nan=True)
 
 
 def test_kalman_rts_cannot_stream_and_padding():
