@@ -38,6 +38,11 @@ __all__ = ["FAULTS", "inject_fault", "fold_diagnostics", "pool", "auroc", "ece",
 #: The injected fault kinds.
 FAULTS = ("stuck", "noise", "offset", "swap")
 
+#: The per-frame fault scores whose AUROC is reported: the fused class conflict K, the
+#: largest per-source disagreement derived from it, and the sensor-health alarm
+#: (:class:`predictors.health.SensorHealth`, belief that some sensor is faulty).
+FAULT_SCORES = ("conflict", "disagreement", "health")
+
 #: Test segments per fold (a seeded subset) into which faults are injected.
 FAULT_SEGMENTS = 48
 
@@ -252,6 +257,8 @@ def _fault_scores(model: Any, stack: Any, test: Any, clean_vals: np.ndarray, cle
         return disagreement(np.asarray(d)).max(axis=-1)
 
     clean_d = dis(clean_vals)
+    has_health = getattr(stack, "health_", None) is not None
+    clean_h = stack.health(test, smask)[1] if has_health else None
     res: dict[str, Any] = {}
     for j, sensor in enumerate(model.sensors_):
         for i, kind in enumerate(FAULTS):
@@ -262,10 +269,13 @@ def _fault_scores(model: Any, stack: Any, test: Any, clean_vals: np.ndarray, cle
             _, kb = cal.transform(v, lengths)
             db = dis(v)
             # faulty frames of the faulty copy against the same frames of the clean data
-            res[f"{sensor}:{kind}"] = {
+            res[f"{sensor}:{kind}"] = item = {
                 "conflict": (np.concatenate([kb[faulty], clean_k[faulty]]).tolist()),
                 "disagreement": (np.concatenate([db[faulty], clean_d[faulty]]).tolist()),
                 "n": int(faulty.sum())}
+            if has_health:
+                hb = stack.health(bad, smask)[1]
+                item["health"] = np.concatenate([hb[faulty], clean_h[faulty]]).tolist()
     return res
 
 
@@ -354,12 +364,13 @@ def _pool_faults(per_fold: list[dict[str, Any]]) -> dict[str, Any]:
             lab.append(np.r_[np.ones(n), np.zeros(n)])
         return auroc(np.concatenate(s), np.concatenate(lab)) if s else None
 
+    every = [d["faults"][k] for d in per_fold for k in d["faults"]]
+    what = [w for w in FAULT_SCORES if every and all(w in it for it in every)]
     for key in keys:
         items = [d["faults"][key] for d in per_fold if key in d["faults"]]
-        out["by_fault"][key] = {w: score(items, w) for w in ("conflict", "disagreement")}
+        out["by_fault"][key] = {w: score(items, w) for w in what}
     for kind in kinds:
         items = [d["faults"][k] for d in per_fold for k in d["faults"] if k.endswith(":" + kind)]
-        out["by_kind"][kind] = {w: score(items, w) for w in ("conflict", "disagreement")}
-    items = [d["faults"][k] for d in per_fold for k in d["faults"]]
-    out["pooled"] = {w: score(items, w) for w in ("conflict", "disagreement")}
+        out["by_kind"][kind] = {w: score(items, w) for w in what}
+    out["pooled"] = {w: score(every, w) for w in what}
     return out

@@ -430,15 +430,21 @@ def _diagnostic_lines(doc: dict[str, Any]) -> list[str]:
                       f"{dg.get('conflict_mean', float('nan')):.3f}.", ""]
         fl = dg.get("faults")
         if fl:
-            lines += ["**Faults as conflict** — AUROC of flagging the frames after a fault "
-                      "injected into one sensor (against the same frames without it), by the "
-                      "fused conflict K and by the largest per-source disagreement.", "",
-                      "| fault | AUROC (K) | AUROC (disagreement) |", "|---|---:|---:|"]
+            heads = {"conflict": "AUROC (K)", "disagreement": "AUROC (disagreement)",
+                     "health": "AUROC (sensor-health alarm)"}
+            cols = [w for w in heads if w in fl["pooled"]]
+            lines += ["**Fault alarm** — AUROC of flagging the frames after a fault injected "
+                      "into one sensor (against the same frames without it), by the fused "
+                      "conflict K, by the largest per-source disagreement, and by the "
+                      "sensor-health alarm (belief that some sensor is faulty, from "
+                      "`predictors.health.SensorHealth`, trained on healthy training subjects "
+                      "only).", "",
+                      "| fault | " + " | ".join(heads[w] for w in cols) + " |",
+                      "|---|" + "---:|" * len(cols)]
             rows = list(fl["by_kind"].items()) + [("**pooled**", fl["pooled"])]
             for kind, v in rows:
                 lines.append(f"| {kind} | " + " | ".join(
-                    "–" if v.get(w) is None else f"{v[w]:.3f}"
-                    for w in ("conflict", "disagreement")) + " |")
+                    "–" if v.get(w) is None else f"{v[w]:.3f}" for w in cols) + " |")
             lines.append("")
     return lines
 

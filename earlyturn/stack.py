@@ -27,6 +27,11 @@ seen, and lets held-out data decide:
 4. **Refit.** The cheap sources (everything but the LSTMs) are refitted on all
    training subjects; the fitted discounts are kept (as scikit-learn's
    stacking and ``CalibratedClassifierCV(ensemble=False)`` do).
+5. **Sensor health.** A :class:`predictors.health.SensorHealth` is fitted on
+   the same split (statistics of healthy frames on the training subjects
+   minus the validation ones, conformal p-values on the validation ones):
+   per frame, the belief that each sensor is faulty — the fault alarm the
+   class conflict cannot be (``docs/fusion.md``).
 
 The decision is the arg-max of the fused pignistic probability; on a frame of
 two hypotheses the arg-max of belief, plausibility and pignistic probability
@@ -46,10 +51,12 @@ from typing import Any
 
 import numpy as np
 
+from earlyturn.errors import EarlyturnError
+
 __all__ = ["validation_subjects", "LearnedFusion", "source_names", "StackError"]
 
 
-class StackError(__import__("earlyturn.errors").errors.EarlyturnError):
+class StackError(EarlyturnError):
     """The learned fusion cannot be built on these data or from these files."""
 
 
@@ -121,6 +128,7 @@ class LearnedFusion:
         self.output_reliability_: float = 1.0
         self.channel_mean_: Any = None
         self.expected_length_: float = 40.0
+        self.health_: Any = None
         self.info_: dict[str, Any] = {}
 
     # -- the sources' masses --------------------------------------------------------------
@@ -237,6 +245,9 @@ class LearnedFusion:
         t_cal = time.perf_counter() - t0 - t_inner
         self.cheap_ = self._fit_cheap(train)
         self.expected_length_ = float(np.median(np.asarray(train.lengths)))
+        t_h = time.perf_counter()
+        self.health_ = self.fit_health(train, val_subjects)
+        t_h = time.perf_counter() - t_h
         self.info_ = {
             "sources": list(self.names), "recursion": self.recursion,
             "validation_subjects": [v.item() if hasattr(v, "item") else v for v in val_subjects],
@@ -246,10 +257,40 @@ class LearnedFusion:
             "validation_coverage": coverage,
             "reliability": self.reliability_table(l_med),
             "half_life_frames": _finite_or_none(getattr(cal, "half_life_", None)),
-            "seconds": {"inner_sources": t_inner, "calibration": t_cal,
-                        "refit": time.perf_counter() - t0 - t_inner - t_cal},
+            "seconds": {"inner_sources": t_inner, "calibration": t_cal, "health": t_h,
+                        "refit": time.perf_counter() - t0 - t_inner - t_cal - t_h},
         }
         return self
+
+    def fit_health(self, train: Any, val_subjects: np.ndarray) -> Any:
+        """The sensor-health detector of the fusion's sensors, on the same split."""
+        from predictors.health import SensorHealth
+
+        sel = self._sensor_view(train)
+        return SensorHealth(seed=int(self.config.seed)).fit(
+            np.asarray(sel.X, dtype=np.float64), np.asarray(sel.sensors),
+            np.asarray(sel.lengths), np.asarray(sel.subject), validation_groups=val_subjects)
+
+    def _sensor_view(self, seg: Any) -> Any:
+        return seg.select_channels([c for s in self.sensors for c in seg.sensor_channels(s)])
+
+    def health(self, seg: Any, smask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per-frame p-values of the health detectors ``(N, L_max, D)`` (1 where the
+        sensor is dropped) and the alarm ``(N, L_max)``: belief that some sensor is
+        faulty. ``smask`` as in :meth:`values`."""
+        if self.health_ is None:
+            raise StackError("LearnedFusion.health: this fusion was fitted or saved without "
+                             "a sensor-health detector; refit it.")
+        sel = self._sensor_view(seg)
+        x = np.asarray(sel.X, dtype=np.float64)
+        names = np.asarray(sel.sensors)
+        # a dropped sensor's channels carry no evidence on health
+        drop = np.zeros(x.shape, dtype=bool)
+        for i, s in enumerate(self.sensors):
+            drop[:, :, names == s] = smask[:, :, i][..., None]
+        x = np.where(drop, np.nan, x)
+        p = self.health_.p_values(x, np.asarray(sel.lengths))
+        return p, 1.0 - self.health_.combine(p)
 
     def reliability_table(self, l_ref: float) -> dict[str, dict[str, list[float]]]:
         """Fitted reliabilities per source and hypothesis at 1, L/4, L/2, L and 2L frames seen."""
@@ -290,6 +331,8 @@ class LearnedFusion:
         d.mkdir(parents=True, exist_ok=True)
         for name, src in self.cheap_.items():
             src.save(d / name.replace(":", "__"))
+        if self.health_ is not None:
+            self.health_.save(d / "health.json")
         _atomic_write(d / "calibrator.json", json.dumps(
             {"names": self.names, "recursion": self.recursion,
              "expected_length": self.expected_length_,
@@ -323,6 +366,10 @@ class LearnedFusion:
         cm = doc.get("channel_mean")
         out.channel_mean_ = None if cm is None else np.asarray(cm, dtype=np.float64)
         out.info_ = dict(doc.get("info", {}))
+        if (d / "health.json").exists():
+            from predictors.health import SensorHealth
+
+            out.health_ = SensorHealth.load(d / "health.json")
         return out
 
 

@@ -121,6 +121,19 @@ def test_the_test_subject_never_reaches_the_fit(split, monkeypatch):
         return fit_src(self, X_, y, **kw)
 
     monkeypatch.setattr(prefix_stats.PrefixStatsSource, "fit", spy_src)
+    from predictors import health
+
+    fit_health = health.SensorHealth.fit
+
+    def spy_health(self, X_, sensors, lengths=None, groups=None, mask=None,
+                   validation_groups=None):
+        seen.append(("health", set(np.asarray(groups).tolist())))
+        out = fit_health(self, X_, sensors, lengths, groups, mask, validation_groups)
+        # the p-values are calibrated on exactly the fusion's validation subjects
+        assert set(out.validation_groups_) == set(np.asarray(validation_groups).tolist())
+        return out
+
+    monkeypatch.setattr(health.SensorHealth, "fit", spy_health)
     model = X.make_model(tiny("fusion")).fit(train)
     n_values = []
 
@@ -132,6 +145,7 @@ def test_the_test_subject_never_reaches_the_fit(split, monkeypatch):
     model.ensure_stack()
     test_subject = set(np.asarray(test.subject).tolist())
     assert seen and all(not (groups & test_subject) for _, groups in seen)
+    assert any(kind == "health" for kind, _ in seen)
     val = set(model.val_subjects_.tolist())
     # inner fits leave the validation subjects out, the refit uses all training subjects
     assert any(not (groups & val) for _, groups in seen)
@@ -195,6 +209,11 @@ def test_saved_learned_fusion_predicts_the_same(learned, split, tmp_path):
     np.testing.assert_allclose(b, a, rtol=0, atol=1e-12)
     np.testing.assert_allclose(kb, ka, rtol=0, atol=1e-12)
     np.testing.assert_array_equal(back.predict(test), learned.predict(test))
+    smask = np.zeros(np.shape(test.X)[:2] + (len(learned.sensors_),), dtype=bool)
+    pa, ala = learned.stack_.health(test, smask)
+    pb, alb = back.stack_.health(test, smask)
+    np.testing.assert_array_equal(pb, pa)
+    np.testing.assert_array_equal(alb, ala)
 
 
 def test_single_models_see_dropout_through_imputation(split):
@@ -235,6 +254,7 @@ def test_diagnostics_pool_into_numbers(learned, split):
         assert len(m["f1"]) == len(X.TAUS) and all(v >= 0 for v in m["nll"])
     assert 0.0 <= out["coverage"]["covered_fraction"] <= 1.0
     assert set(out["faults"]["by_kind"]) == {"stuck", "noise", "offset", "swap"}
+    assert set(out["faults"]["pooled"]) == {"conflict", "disagreement", "health"}
     for v in out["faults"]["pooled"].values():
         assert v is None or 0.0 <= v <= 1.0
 
