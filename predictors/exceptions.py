@@ -18,14 +18,25 @@ They are not evidence-theory concepts, so they do not derive from
 :class:`evidence.EvidenceError` (the core's own errors); an error of the core
 raised inside a predictor (an invalid mass, a source not fitted) keeps its
 own class. The application's errors have their own base,
-:class:`earlyturn.errors.EarlyturnError`. This module imports nothing, so
-importing it never pulls in torch.
+:class:`earlyturn.errors.EarlyturnError`. This module imports only the
+standard library, so importing it never pulls in torch.
 """
 
 from __future__ import annotations
+
+import os
 
 __all__ = ["PredictorError"]
 
 
 class PredictorError(ValueError):
     """Base class of every error raised by :mod:`predictors` (see the module docstring)."""
+
+
+class _FileError:
+    """What the model-file errors share: ``Error(path, message)`` reads ``model file 'PATH':
+    message`` and keeps ``.path`` (``ModelFileError``, ``PrefixStatsFileError``)."""
+
+    def __init__(self, path: str | os.PathLike[str], message: str) -> None:
+        super().__init__(f"model file '{os.fspath(path)}': {message}")
+        self.path = os.fspath(path)

@@ -50,7 +50,8 @@ from torch import nn
 from evidence.files import atomic_write
 from evidence import Frame, Mass
 from evidence.exceptions import NotFittedError
-from predictors.exceptions import PredictorError
+from predictors.exceptions import PredictorError, _FileError
+from predictors.preprocess import _fit_lengths
 from evidence.sources import EvidenceSource, FusionState
 
 __all__ = ["LSTMSource", "ModelFileError", "RELIABILITY_METHODS", "toy_segments"]
@@ -66,18 +67,16 @@ _CONFIG_NAME = "lstm.json"
 _SINGLETONS = [1 << np.arange(n) for n in range(17)]  # bitmask of {frame[k]} for k < n
 
 
-class ModelFileError(PredictorError):
+class ModelFileError(_FileError, PredictorError):
     """A saved model file is unreadable, corrupted, or does not match its configuration.
+
+    ``ModelFileError(path, message)``.
 
     Attributes
     ----------
     path : str
         The offending file.
     """
-
-    def __init__(self, path: str | os.PathLike[str], message: str) -> None:
-        super().__init__(f"model file '{os.fspath(path)}': {message}")
-        self.path = os.fspath(path)
 
 
 # ---------------------------------------------------------------------------
@@ -523,20 +522,7 @@ class LSTMSource(EvidenceSource):
             raise ValueError(f"The 'y' argument of LSTMSource.fit must hold labels in 0..{self.n_classes - 1} "
                              f"(one per hypothesis of {self.frame!r}). Got labels {np.unique(y).tolist()}.")
         t_idx = np.arange(L)
-        if lengths is None:
-            anyfin = np.isfinite(X).any(axis=-1)
-            lengths = np.where(anyfin.any(axis=1), L - np.argmax(anyfin[:, ::-1], axis=1), 0)
-            if (lengths == 0).any():
-                raise ValueError(f"The 'X' argument of LSTMSource.fit has segment(s) "
-                                 f"{np.flatnonzero(lengths == 0).tolist()[:10]} with no finite frame.")
-        lengths = np.asarray(lengths)
-        if lengths.shape != (N,) or not np.issubdtype(lengths.dtype, np.integer) \
-                or lengths.min() < 1 or lengths.max() > L:
-            got = (f"{lengths.dtype} of shape {lengths.shape}" if lengths.shape != (N,)
-                   or not np.issubdtype(lengths.dtype, np.integer)
-                   else f"values in {int(lengths.min())}..{int(lengths.max())}")
-            raise ValueError(f"The 'lengths' argument of LSTMSource.fit must be ints in 1..{L} of "
-                             f"shape ({N},). Got {got} instead.")
+        lengths = _fit_lengths(X, lengths, "LSTMSource.fit")
         pad = t_idx[None, :] >= lengths[:, None]
         X = np.where(pad[..., None], np.nan, X)
         missing = _missing_frames(X, "X") | pad
@@ -1076,26 +1062,13 @@ class LSTMSource(EvidenceSource):
 
 def toy_segments(n: int, length: int, channels: int, seed: int
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Synthetic NaN-padded segments whose label shows in the sign of channel 0 (tests, docs).
+    """Synthetic NaN-padded segments whose label shows in channel 0 (tests, docs), with groups.
 
-    Returns
-    -------
-    X : ndarray, shape ``(n, length, channels)``
-        Gaussian noise, channel 0 shifted by +1 (label 1) or -1 (label 0), NaN
-        after each segment's length.
-    y : ndarray of int, shape ``(n,)``
-        Alternating labels 0, 1, 0, ...
-    lengths : ndarray of int, shape ``(n,)``
-        Drawn in ``length // 2 .. length``.
-    groups : ndarray of int, shape ``(n,)``
-        Four groups, ``i % 4``.
+    ``X, y, lengths`` are :func:`predictors.prefix_stats.toy_segments`'s (the
+    same draws); ``groups`` are four, ``i % 4``.
     """
-    rng = np.random.default_rng(seed)
-    y = np.arange(n) % 2
-    lengths = rng.integers(max(1, length // 2), length + 1, size=n)
-    X = rng.normal(size=(n, length, channels))
-    X[:, :, 0] += np.where(y == 1, 1.0, -1.0)[:, None]
-    X[np.arange(length)[None, :] >= lengths[:, None]] = np.nan
-    groups = np.arange(n) % 4
-    return X, y, lengths, groups
+    from predictors.prefix_stats import toy_segments as segments
+
+    X, y, lengths = segments(n, length, channels, seed)
+    return X, y, lengths, np.arange(n) % 4
 

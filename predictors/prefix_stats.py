@@ -74,7 +74,8 @@ import numpy as np
 from evidence.files import atomic_write
 from evidence import Frame, Mass
 from evidence.exceptions import NotFittedError
-from predictors.exceptions import PredictorError
+from predictors.exceptions import PredictorError, _FileError
+from predictors.preprocess import _fit_lengths
 from evidence.sources import EvidenceSource, FusionState
 
 __all__ = ["STATISTICS", "MODELS", "prefix_statistics", "feature_names", "seen_counts",
@@ -102,18 +103,16 @@ class PrefixStatsError(PredictorError):
     """Input that the prefix statistics (or a source built on them) cannot be used with."""
 
 
-class PrefixStatsFileError(PrefixStatsError):
+class PrefixStatsFileError(_FileError, PrefixStatsError):
     """A saved prefix-statistics source is unreadable, corrupted or inconsistent.
+
+    ``PrefixStatsFileError(path, message)``.
 
     Attributes
     ----------
     path : str
         The offending file.
     """
-
-    def __init__(self, path: str | os.PathLike[str], message: str) -> None:
-        super().__init__(f"model file '{os.fspath(path)}': {message}")
-        self.path = os.fspath(path)
 
 
 # ---------------------------------------------------------------------------
@@ -905,18 +904,7 @@ class PrefixSequenceSource(EvidenceSource):
             raise PrefixStatsError(f"The 'y' argument of {owner} must hold labels in "
                                    f"0..{self.n_classes - 1} (one per hypothesis of {self.frame!r}); "
                                    f"got labels {np.unique(y).tolist()}.")
-        if lengths is None:
-            anyfin = np.isfinite(X).any(axis=-1)
-            lengths = np.where(anyfin.any(axis=1), L - np.argmax(anyfin[:, ::-1], axis=1), 0)
-        lengths = np.asarray(lengths)
-        if lengths.shape != (N,) or not np.issubdtype(lengths.dtype, np.integer) \
-                or lengths.min() < 1 or lengths.max() > L:
-            got = (f"{lengths.dtype} of shape {lengths.shape}" if lengths.shape != (N,)
-                   or not np.issubdtype(lengths.dtype, np.integer)
-                   else f"values in {int(lengths.min())}..{int(lengths.max())}")
-            raise PrefixStatsError(f"The 'lengths' argument of {owner} must be ints in 1..{L} of "
-                                   f"shape ({N},) (a segment with no finite frame has length 0); "
-                                   f"got {got} instead.")
+        lengths = _fit_lengths(X, lengths, owner, PrefixStatsError)
         if groups is not None and np.shape(groups) != (N,):
             raise PrefixStatsError(f"The 'groups' argument of {owner} must have shape ({N},); got "
                                    f"shape {np.shape(groups)} instead.")

@@ -204,6 +204,32 @@ def infer_lengths(x: Any) -> np.ndarray:
     return np.where(any_finite.any(axis=-1), last, 1).astype(np.int64)
 
 
+def _fit_lengths(X: np.ndarray, lengths: Any, owner: str,
+                 error: type[Exception] = ValueError) -> np.ndarray:
+    """The lengths of the training segments ``X`` ``(N, L_max, C)`` of a learned source's ``fit``.
+
+    Given, they must be ints in ``1..L_max`` of shape ``(N,)``; None: one
+    past each segment's last frame with a finite value, and a segment with
+    none is an error (raised as ``error``, naming ``owner``).
+    """
+    N, L = X.shape[:2]
+    if lengths is None:
+        anyfin = np.isfinite(X).any(axis=-1)
+        lengths = np.where(anyfin.any(axis=1), L - np.argmax(anyfin[:, ::-1], axis=1), 0)
+        if (lengths == 0).any():
+            raise error(f"The 'X' argument of {owner} has segment(s) "
+                        f"{np.flatnonzero(lengths == 0).tolist()[:10]} with no finite frame.")
+    lengths = np.asarray(lengths)
+    if lengths.shape != (N,) or not np.issubdtype(lengths.dtype, np.integer) \
+            or lengths.min() < 1 or lengths.max() > L:
+        got = (f"{lengths.dtype} of shape {lengths.shape}" if lengths.shape != (N,)
+               or not np.issubdtype(lengths.dtype, np.integer)
+               else f"values in {int(lengths.min())}..{int(lengths.max())}")
+        raise error(f"The 'lengths' argument of {owner} must be ints in 1..{L} of shape "
+                    f"({N},). Got {got} instead.")
+    return lengths
+
+
 def _missing_and_inside(arr: np.ndarray, lengths: Any, mask: Any, owner: str
                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     lead, T = arr.shape[:-2], arr.shape[-2]

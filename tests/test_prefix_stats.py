@@ -609,7 +609,7 @@ def test_an_unfitted_source_says_so():
     ((np.zeros((4, 5, 3)), np.array([0, 1, 2, 0])), {}, r"'y' argument .* labels in 0\.\.1 .* got labels \[0, 1, 2\]"),
     ((np.zeros((4, 5, 3)), np.zeros(4, int)), {}, r"'y' argument .* at least two classes .* got \[0\]"),
     ((np.zeros((4, 5, 3)), np.arange(4) % 2), {"lengths": np.array([1, 2, 6, 3])},
-     r"'lengths' argument of PrefixStatsSource\.fit must be ints in 1\.\.5 of shape \(4,\) .* got values in 1\.\.6"),
+     r"'lengths' argument of PrefixStatsSource\.fit must be ints in 1\.\.5 of shape \(4,\)\. Got values in 1\.\.6"),
     ((np.zeros((4, 5, 3)), np.arange(4) % 2), {"sample_weight": np.array([1, -1, 1, 1.0])},
      r"'sample_weight' argument .* finite non-negative weights, not all zero; got shape \(4,\) with values in \[-1\.0, 1\.0\]"),
     ((np.zeros((4, 5, 3)), np.arange(4) % 2), {"groups": np.zeros(3)}, r"'groups' argument .* shape \(4,\); got shape \(3,\)"),
