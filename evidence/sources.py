@@ -316,7 +316,8 @@ def _check_name(owner: str, name: Any) -> None:
         raise TypeError(f"The 'name' parameter of {owner} must be a non-empty str. Got {name!r} instead.")
 
 
-def as_mask(mask: Any, batch_shape: tuple[int, ...], owner: str) -> np.ndarray | None:
+def as_mask(mask: Any, batch_shape: tuple[int, ...], owner: str, *,
+            param: str = "mask") -> np.ndarray | None:
     """``mask`` as a bool array of ``batch_shape`` (None stays None).
 
     Parameters
@@ -326,6 +327,8 @@ def as_mask(mask: Any, batch_shape: tuple[int, ...], owner: str) -> np.ndarray |
     batch_shape : tuple of int
     owner : str
         Who asks, for the error message.
+    param : str
+        The argument's name, for the error message (``"dropped"`` in ``step``).
 
     Returns
     -------
@@ -352,12 +355,12 @@ def as_mask(mask: Any, batch_shape: tuple[int, ...], owner: str) -> np.ndarray |
         return None
     arr = np.asarray(mask)
     if arr.dtype != bool:
-        raise ValueError(f"The 'mask' argument of {owner} must be a bool array (True = dropped). "
-                         f"Got dtype {arr.dtype} instead.")
+        raise ValueError(f"The {param!r} argument of {owner} must be a bool array (True = "
+                         f"dropped). Got dtype {arr.dtype} instead.")
     try:
         return np.broadcast_to(arr, batch_shape)
     except ValueError:
-        raise ValueError(f"The 'mask' argument of {owner} must broadcast to the batch shape "
+        raise ValueError(f"The {param!r} argument of {owner} must broadcast to the batch shape "
                          f"{batch_shape}. Got shape {arr.shape} instead.") from None
 
 

@@ -76,7 +76,7 @@ from evidence import Frame, Mass
 from evidence.exceptions import NotFittedError
 from predictors.exceptions import PredictorError, _FileError
 from predictors.preprocess import _fit_lengths
-from evidence.sources import EvidenceSource, FusionState
+from evidence.sources import EvidenceSource, FusionState, as_mask
 
 __all__ = ["STATISTICS", "MODELS", "prefix_statistics", "feature_names", "seen_counts",
            "RunningPrefixStats", "TreeEnsemble", "PrefixSequenceSource", "PrefixStatsSource",
@@ -177,21 +177,9 @@ def _excluded(x: np.ndarray, lengths: Any, mask: Any, owner: str) -> np.ndarray 
                                    f"{lengths.shape} instead.")
         out = np.arange(x.shape[-2]) >= lengths[..., None]
     if mask is not None:
-        m = _as_mask(mask, lead_t, owner, "mask")
+        m = as_mask(mask, lead_t, owner)
         out = m if out is None else out | m
     return out
-
-
-def _as_mask(mask: Any, shape: tuple[int, ...], owner: str, param: str) -> np.ndarray:
-    arr = np.asarray(mask)
-    if arr.dtype != bool:
-        raise TypeError(f"The {param!r} argument of {owner} must be a bool array (True = "
-                        f"dropped). Got dtype {arr.dtype} instead.")
-    try:
-        return np.broadcast_to(arr, shape)
-    except ValueError:
-        raise PrefixStatsError(f"The {param!r} argument of {owner} must broadcast to {shape}. "
-                               f"Got shape {arr.shape} instead.") from None
 
 
 def seen_counts(x: Any, lengths: Any = None, *, mask: Any = None) -> np.ndarray:
@@ -1022,7 +1010,7 @@ class PrefixSequenceSource(EvidenceSource):
         excluded = None
         if mask is not None:
             shape = self._input(x, "x", owner).shape[:-1]
-            excluded = _as_mask(mask, shape, owner, "mask")
+            excluded = as_mask(mask, shape, owner)
         return Mass(self.frame, self._per_frame(x, excluded, "x", owner, "mass"), validate=False)
 
     def predict_proba(self, X: Any, lengths: Any = None) -> np.ndarray:
@@ -1066,7 +1054,7 @@ class PrefixSequenceSource(EvidenceSource):
             raise PrefixStatsError(f"The 'x_t' argument of {owner} has lead shape {lead}, but the "
                                    f"stream was reset with lead {self._stream.lead}; call "
                                    f"reset(lead) first.")
-        d = None if dropped is False else _as_mask(dropped, lead, owner, "dropped")
+        d = None if dropped is False else as_mask(dropped, lead, owner, param="dropped")
         seen = _seen(x, owner, d, "x_t")
         stats = self._stream.update(x, seen)
         n = self.n_classes

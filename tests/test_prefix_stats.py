@@ -628,10 +628,12 @@ def test_input_errors_after_fit(fitted):
         src.evaluate(np.zeros((4, 2)))
     with pytest.raises(PrefixStatsError, match=r"'x' argument .* shape \(\*lead, T, C\); got None"):
         src.evaluate(None)
-    with pytest.raises(TypeError, match=r"'mask' argument of PrefixStatsSource 'src' must be a bool "
-                                        r"array \(True = dropped\)\. Got dtype int64"):
+    # the mask is checked by the core's plugin helper, evidence.sources.as_mask (ValueError)
+    with pytest.raises(ValueError, match=r"'mask' argument of PrefixStatsSource 'src' must be a bool "
+                                         r"array \(True = dropped\)\. Got dtype int64"):
         src.evaluate(np.zeros((4, 3)), mask=np.zeros(4, dtype=np.int64))
-    with pytest.raises(PrefixStatsError, match=r"'mask' argument .* broadcast to \(4,\)\. Got shape \(3,\)"):
+    with pytest.raises(ValueError, match=r"'mask' argument .* broadcast to the batch shape \(4,\)\. "
+                                         r"Got shape \(3,\)"):
         src.evaluate(np.zeros((4, 3)), mask=np.zeros(3, dtype=bool))
     with pytest.raises(PrefixStatsError, match=r"'lengths' argument of PrefixStatsSource\.predict_proba "
                                                r"must be integers of shape \(2,\)"):

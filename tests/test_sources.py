@@ -367,3 +367,15 @@ def test_vacate_is_mask_values_in_place(shape, mask_shape):
     np.testing.assert_array_equal(got, want)
     np.testing.assert_array_equal(got[np.broadcast_to(mask, shape)], np.tile([0.0, 0.0, 0.0, 1.0], (int(np.broadcast_to(mask, shape).sum()), 1)))
     assert vacate(values, None) is values and vacate(values, np.zeros(mask_shape, bool)) is values
+
+
+def test_as_mask_names_the_argument_it_checks():
+    from evidence.sources import as_mask
+
+    assert as_mask(None, (2,), "S") is None
+    assert as_mask(False, (2,), "S.step", param="dropped").tolist() == [False, False]
+    with pytest.raises(ValueError, match=r"'dropped' argument of S\.step must be a bool array"):
+        as_mask([1, 0], (2,), "S.step", param="dropped")
+    with pytest.raises(ValueError, match=r"'mask' argument of S must broadcast to the batch "
+                                         r"shape \(2,\)\. Got shape \(3,\)"):
+        as_mask(np.zeros(3, bool), (2,), "S")
