@@ -109,6 +109,21 @@ def _jit(func: Callable[..., Any]) -> Any:
 # ---------------------------------------------------------------------------
 
 @_jit
+def _band(cur, cells, i, m, window):  # pragma: no cover - compiled
+    """Columns ``lo .. hi-1`` of row ``i`` inside the band ``|i - j| <= window`` of ``m`` columns.
+
+    ``window < 0`` (no window): every column. With a window, the first
+    ``cells`` cells of the row buffer ``cur`` are set to inf first, so those
+    outside the band stay inf.
+    """
+    if window < 0:
+        return 0, m
+    for j in range(cells):
+        cur[j] = np.inf
+    return max(0, i - window), min(m, i + window + 1)
+
+
+@_jit
 def _advance_row(prev, cur, q, tT, t0, m, i, window):  # pragma: no cover - compiled
     """Row ``i`` of the cumulative matrix from row ``i-1`` (``prev``) into ``cur``.
 
@@ -117,13 +132,7 @@ def _advance_row(prev, cur, q, tT, t0, m, i, window):  # pragma: no cover - comp
     whole row is computed with unit stride). ``window < 0`` means no window.
     """
     inf = np.inf
-    lo = 0
-    hi = m
-    if window >= 0:
-        lo = max(0, i - window)
-        hi = min(m, i + window + 1)
-        for j in range(m):
-            cur[j] = inf
+    lo, hi = _band(cur, m, i, m, window)
     for j in range(lo, hi):
         cur[j] = 0.0
     n_ch = q.shape[0]
@@ -271,13 +280,7 @@ def _lane_block(a, bp, m_pad, window, open_end, cost, tmp, prev, cur, colmin):  
         for idx in range(width_all):
             colmin[idx] = inf
     for r in range(n):
-        lo = 0
-        hi = m_pad
-        if window >= 0:
-            lo = max(0, r - window)
-            hi = min(m_pad, r + window + 1)
-            for idx in range(width_all):
-                cur[idx] = inf
+        lo, hi = _band(cur, width_all, r, m_pad, window)
         a0 = lo * _W
         a1 = hi * _W
         width = a1 - a0
