@@ -135,6 +135,16 @@ def _check_total(s: np.ndarray, on_total_conflict: str, what: str,
     return zero
 
 
+def _per_total(x: np.ndarray, s: np.ndarray, on_total_conflict: str, what: str) -> np.ndarray:
+    """``x / s`` over the last axis; where ``s`` is 0 (total conflict) raise, or NaN rows."""
+    zero = _check_total(s, on_total_conflict, what)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = x / s[..., None]
+    if np.any(zero):
+        out[zero] = np.nan
+    return out
+
+
 def normalize_values(m: np.ndarray, on_total_conflict: str = "raise", what: str = "normalize",
                      sources: Sequence[str] = ()) -> np.ndarray:
     """Dempster normalisation: ``m(∅) -> 0``, the rest divided by their sum.
@@ -668,14 +678,8 @@ class Mass:
         pc[0] = 1.0
         v = self._values / pc
         v[..., 0] = 0.0
-        out = self._singleton_sums(v)
-        s = 1.0 - self._values[..., 0]
-        zero = _check_total(s, on_total_conflict, "Mass.pignistic")
-        with np.errstate(invalid="ignore", divide="ignore"):
-            out = out / s[..., None]
-        if np.any(zero):
-            out[zero] = np.nan
-        return out
+        return _per_total(self._singleton_sums(v), 1.0 - self._values[..., 0],
+                          on_total_conflict, "Mass.pignistic")
 
     def plausibility_transform(self, *, on_total_conflict: str = "raise") -> np.ndarray:
         """Cobb–Shenoy plausibility transform ``Pl_P(ω) = pl({ω}) / Σ_ω' pl({ω'})``.
@@ -697,13 +701,7 @@ class Mass:
         array([0.66666667, 0.33333333])
         """
         pls = self._singleton_sums(self._values)
-        s = pls.sum(axis=-1)
-        zero = _check_total(s, on_total_conflict, "Mass.plausibility_transform")
-        with np.errstate(invalid="ignore", divide="ignore"):
-            out = pls / s[..., None]
-        if np.any(zero):
-            out[zero] = np.nan
-        return out
+        return _per_total(pls, pls.sum(axis=-1), on_total_conflict, "Mass.plausibility_transform")
 
     # -- one-mass operations ---------------------------------------------------------
     def discount(self, reliability: Any) -> Mass:
