@@ -209,14 +209,9 @@ class LearnedFusion:
         ``train`` minus ``val_subjects`` (early-stopped on them)."""
         import time
 
-        from evidence.calibration import FusionCalibrator
-
-        from earlyturn.models import prefix_positions
-
-        from earlyturn.models import channel_means
+        from earlyturn.models import channel_means, prefix_positions
 
         t0 = time.perf_counter()
-        st = self.config.stack
         self.channel_mean_ = channel_means(train)
         if len(val_subjects) == 0:
             raise StackError(f"Configuration {self.config.name!r}: the learned fusion holds out "
@@ -233,16 +228,17 @@ class LearnedFusion:
                           len(self.sensors), 2)
         vals = self.values(model, val, smask, cheap, l_med)
         at = prefix_positions(val.lengths, taus)
-        cal = FusionCalibrator(self.frame, sources=self.names,
-                               per_class=st.per_class and len(self.frame) <= 8,
-                               time_dependent=st.time_dependent, recursion=self.recursion,
-                               t_ref=l_med, l2=st.penalty)
+        cal = self._calibrator(l_med)
         cal.fit(vals, np.asarray(val.y), np.asarray(val.lengths), at)
         self.calibrator_ = cal
-        fused_val, _ = cal.transform(vals, np.asarray(val.lengths))
+        t_cal = time.perf_counter() - t0 - t_inner
+        # the output discount is chosen on masses the calibrator did not see: each half
+        # of the validation subjects is fused by a calibrator fitted on the other half
+        # (chosen in-sample, it widened the intervals by 0.005 and covered 0 % on test)
+        fused_val = self._cross_fitted(vals, val, at, l_med)
         self.output_reliability_, coverage = interval_reliability(
             fused_val, np.asarray(val.y), at, COVERAGE_TARGET)
-        t_cal = time.perf_counter() - t0 - t_inner
+        t_cross = time.perf_counter() - t0 - t_inner - t_cal
         self.cheap_ = self._fit_cheap(train)
         self.expected_length_ = float(np.median(np.asarray(train.lengths)))
         t_h = time.perf_counter()
@@ -257,10 +253,49 @@ class LearnedFusion:
             "validation_coverage": coverage,
             "reliability": self.reliability_table(l_med),
             "half_life_frames": _finite_or_none(getattr(cal, "half_life_", None)),
-            "seconds": {"inner_sources": t_inner, "calibration": t_cal, "health": t_h,
-                        "refit": time.perf_counter() - t0 - t_inner - t_cal - t_h},
+            "seconds": {"inner_sources": t_inner, "calibration": t_cal,
+                        "interval_cross_fit": t_cross, "health": t_h,
+                        "refit": time.perf_counter() - t0 - t_inner - t_cal - t_cross - t_h},
         }
         return self
+
+    def _calibrator(self, l_med: float) -> Any:
+        from evidence.calibration import FusionCalibrator
+
+        st = self.config.stack
+        return FusionCalibrator(self.frame, sources=self.names,
+                                per_class=st.per_class and len(self.frame) <= 8,
+                                time_dependent=st.time_dependent, recursion=self.recursion,
+                                t_ref=l_med, l2=st.penalty)
+
+    def _cross_fitted(self, vals: np.ndarray, val: Any, at: np.ndarray,
+                      l_med: float) -> np.ndarray:
+        """Fused validation masses, each half fused by a calibrator fitted on the other.
+
+        The halves split the validation subjects (seeded); with one validation
+        subject, its segments. A half left empty falls back to the full
+        calibrator's (in-sample) masses.
+        """
+        y = np.asarray(val.y)
+        lengths = np.asarray(val.lengths)
+        subj = np.asarray(val.subject)
+        rng = np.random.default_rng(int(self.config.seed) + 17)
+        uniq = np.unique(subj)
+        if len(uniq) >= 2:
+            perm = rng.permutation(uniq)
+            part = np.isin(subj, perm[0::2])
+        else:
+            part = np.zeros(len(y), dtype=bool)
+            part[rng.permutation(len(y))[: len(y) // 2]] = True
+        out = np.asarray(self.calibrator_.transform(vals, lengths)[0]).copy()
+        for held in (part, ~part):
+            fit_rows = ~held
+            if not held.any() or not fit_rows.any():
+                continue
+            cal = self._calibrator(l_med)
+            cal.fit(vals[fit_rows], y[fit_rows], lengths[fit_rows], at[fit_rows])
+            out[held] = np.asarray(cal.transform(vals[held], lengths[held])[0])
+        return out
 
     def fit_health(self, train: Any, val_subjects: np.ndarray) -> Any:
         """The sensor-health detector of the fusion's sensors, on the same split."""

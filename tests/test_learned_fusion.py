@@ -150,8 +150,11 @@ def test_the_test_subject_never_reaches_the_fit(split, monkeypatch):
     # inner fits leave the validation subjects out, the refit uses all training subjects
     assert any(not (groups & val) for _, groups in seen)
     assert any(groups == set(np.unique(train.subject).tolist()) for _, groups in seen)
-    # the calibrator sees exactly the validation subjects' segments
-    assert n_values == [int(np.isin(train.subject, model.val_subjects_).sum())]
+    # the calibrator sees exactly the validation subjects' segments; the two cross-fits
+    # that choose the output discount see the two halves of them
+    n_val = int(np.isin(train.subject, model.val_subjects_).sum())
+    assert n_values[0] == n_val
+    assert len(n_values) == 3 and sum(n_values[1:]) == n_val and min(n_values[1:]) > 0
 
 
 def test_leaking_the_test_subject_would_change_the_model(split):
