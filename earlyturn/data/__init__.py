@@ -10,6 +10,7 @@ module                     what it holds
 ``dataset``                BIDS-like layout, ``dataset_description.json``
 ``cache``                  the default simulated dataset and its segments, cached
 ``segment``                the paper's {X_i, y_i} segments from a dataset
+``recordings_npz``         framed whole recordings + events (the recordings ``.npz``)
 ``simulator``              the generative model of ``docs/simulator.md``
 =========================  ==========================================================
 
@@ -28,7 +29,7 @@ _EXPORTS = {
     "CHANNELS": "channels", "SENSORS": "channels", "STREAMS": "channels",
     "STREAM_ORDER": "channels", "StreamSpec": "channels", "AGGREGATION": "channels",
     "DataError": "_errors", "XDFError": "_errors", "RecordingError": "_errors",
-    "EventsError": "_errors", "DatasetError": "_errors",
+    "EventsError": "_errors", "DatasetError": "_errors", "RecordingsError": "_errors",
     "XDFStream": "xdf", "XDFFile": "xdf", "write_xdf": "xdf", "read_xdf": "xdf",
     "Events": "recordings", "Recording": "recordings", "read_recording": "recordings",
     "write_recording": "recordings", "read_events": "recordings", "write_events": "recordings",
@@ -37,6 +38,10 @@ _EXPORTS = {
     "default_segments": "cache", "cache_dir": "cache",
     "segment_dataset": "segment", "segment_arrays": "segment",
     "simulate": "simulator", "SimulatorParams": "simulator",
+    "FramedRecordings": "recordings_npz", "load_recordings": "recordings_npz",
+    "save_recordings": "recordings_npz", "recordings_from_dataset": "recordings_npz",
+    "open_recordings": "recordings_npz", "cut_segments": "recordings_npz",
+    "toy_recordings": "recordings_npz",
 }
 
 __all__ = sorted(_EXPORTS)

@@ -9,7 +9,9 @@ keeps working::
     ├── XDFError                     corrupt or truncated XDF, bad stream header
     ├── RecordingError               missing stream or channel, wrong channel count
     ├── EventsError                  events outside the recording, overlapping, unknown state
-    └── DatasetError                 dataset layout, dataset_description.json, participants.tsv
+    ├── DatasetError                 dataset layout, dataset_description.json, participants.tsv
+    └── RecordingsError              framed recordings (the recordings .npz): keys, shapes,
+                                     events outside their recording, overlapping, unknown labels
 """
 
 from __future__ import annotations
@@ -18,7 +20,8 @@ import os
 
 from earlyturn.errors import EarlyturnError
 
-__all__ = ["DataError", "XDFError", "RecordingError", "EventsError", "DatasetError"]
+__all__ = ["DataError", "XDFError", "RecordingError", "EventsError", "DatasetError",
+           "RecordingsError"]
 
 
 class DataError(EarlyturnError):
@@ -55,3 +58,9 @@ class EventsError(DataError):
 
 class DatasetError(DataError):
     """A dataset directory that does not follow the documented layout."""
+
+
+class RecordingsError(DataError):
+    """Framed recordings (a recordings ``.npz`` or the arrays of one) that break the format:
+    a missing or malformed key, an event outside its recording, overlapping events, an
+    unknown label (see :mod:`earlyturn.data.recordings_npz`)."""
