@@ -14,6 +14,12 @@ accuracy at every τ, earliness and their harmonic mean (:func:`early_decision`,
 after Schäfer & Leser's TEASER), and chance baselines computed exactly
 (:func:`chance_metrics`).
 
+On whole recordings instead of segments, :func:`event_metrics` scores a
+detector's triggers against the recordings' events: detections, repeats,
+false alarms per minute of background, event F1, the latency at detection
+(as a fraction of the event and in seconds) and the label accuracy, per
+recording and pooled.
+
 Everything is computed per fold of a leave-one-group-out split
 (:func:`loso_folds`) and summarised as mean and standard error over folds
 (:func:`summarize`). :func:`cross_validate` runs any model with
@@ -70,6 +76,11 @@ __all__ = [
     "mean_se",
     "NearestCentroid",
     "CHANCE_STRATEGIES",
+    "EVENT_METRICS",
+    "EventMatch",
+    "EventMetrics",
+    "match_events",
+    "event_metrics",
 ]
 
 #: The paper's fractions of a segment: 10 %, 20 %, ..., 100 %.
@@ -540,6 +551,350 @@ def chance_metrics(y_true: Any, train_y: Any, taus: Sequence[float] = TAUS,
     return {"strategy": strategy, "f1": [_float(f1)] * n, "accuracy": [_float(acc)] * n,
             "pof": _float(pof.mean()) if yt.size else None,
             "poc": _float(poc.mean()) if yt.size else None}
+
+
+# ---------------------------------------------------------------------------------------
+# Events on whole recordings: triggers against events
+# ---------------------------------------------------------------------------------------
+
+#: The pooled and per-recording numbers of :func:`event_metrics`, in this order.
+EVENT_METRICS: tuple[str, ...] = (
+    "n_events", "n_triggers", "detected", "missed", "false_alarms", "repeats", "precision",
+    "recall", "f1", "repeat_fraction", "background_minutes", "false_alarms_per_minute",
+    "latency_fraction", "latency_seconds", "label_accuracy")
+
+_TRIGGER_COLUMNS = ("recording", "frame", "label")
+_EVENT_COLUMNS = ("recording", "onset", "offset", "label")
+
+
+def _columns(value: Any, names: tuple[str, ...], param: str) -> list[np.ndarray]:
+    """A tuple of parallel integer arrays (or a mapping with those names), checked."""
+    owner = "event_metrics"
+    if isinstance(value, dict):
+        missing = [n for n in names if n not in value]
+        if missing:
+            raise EvaluationError(f"The {param!r} parameter of {owner} must have the keys "
+                                  f"{list(names)}; missing {missing}")
+        value = [value[n] for n in names]
+    if not isinstance(value, (tuple, list)) or len(value) != len(names):
+        got = f"{len(value)} arrays" if isinstance(value, (tuple, list)) else \
+            type(value).__name__
+        raise EvaluationError(f"The {param!r} parameter of {owner} must be {len(names)} "
+                              f"parallel arrays ({', '.join(names)}); got {got}")
+    cols = []
+    for n, v in zip(names, value):
+        a = np.asarray(v)
+        if a.ndim != 1:
+            raise EvaluationError(f"{param}.{n} of {owner} must be 1-D; got shape {a.shape}")
+        if a.size == 0:
+            a = a.astype(np.int64)
+        if a.dtype.kind not in "iu":
+            raise EvaluationError(f"{param}.{n} of {owner} must hold integers; got dtype "
+                                  f"{a.dtype}")
+        cols.append(a.astype(np.int64))
+    sizes = [c.size for c in cols]
+    if len(set(sizes)) != 1:
+        raise EvaluationError(f"The arrays of {param!r} of {owner} ({', '.join(names)}) must "
+                              f"have one length; got {sizes}")
+    return cols
+
+
+@dataclass(frozen=True, eq=False)
+class EventMatch:
+    """Which trigger detected which event (:func:`match_events`).
+
+    Attributes
+    ----------
+    trigger_event : ndarray of int64, shape (N,)
+        The event a trigger fell in (its index in the event arrays), -1 for a
+        false alarm.
+    trigger_kind : ndarray of int8, shape (N,)
+        0 false alarm, 1 detection (the first trigger in its event), 2 repeat
+        (a later trigger in an event already detected).
+    event_trigger : ndarray of int64, shape (E,)
+        The trigger that detected an event, -1 for a missed event.
+    latency_frames : ndarray of float, shape (E,)
+        ``frame - onset + 1`` of the detecting trigger (the frames of the event
+        seen when it fired), NaN for a missed event.
+    latency_fraction : ndarray of float, shape (E,)
+        ``latency_frames / (offset - onset)``, in (0, 1]; NaN when missed.
+    label_correct : ndarray of bool, shape (E,)
+        The detecting trigger's label equals the event's (False when missed).
+    """
+
+    trigger_event: np.ndarray
+    trigger_kind: np.ndarray
+    event_trigger: np.ndarray
+    latency_frames: np.ndarray
+    latency_fraction: np.ndarray
+    label_correct: np.ndarray
+
+
+def match_events(triggers: Any, events: Any, lengths: Any) -> EventMatch:
+    """Match triggers to events, each recording on its own.
+
+    A trigger at frame ``f`` of recording ``r`` is inside an event of ``r``
+    with ``onset <= f < offset``. The earliest trigger inside an event detects
+    it (ties at one frame: the smallest label); the later ones there are
+    repeats. A trigger inside no event is a false alarm. The result does not
+    depend on the order of the triggers (up to which of two identical triggers
+    is called the repeat).
+
+    Parameters
+    ----------
+    triggers : (recording, frame, label)
+        Three parallel integer arrays of shape (N,) (or a dict with those keys):
+        the recording's row (``0 .. R-1``), the frame it fired at (``0 ..
+        lengths[r]-1``), the class it named.
+    events : (recording, onset, offset, label)
+        Four parallel integer arrays of shape (E,) (or a dict): frames, offset
+        exclusive, ``0 <= onset < offset <= lengths[r]``; events of one
+        recording must not overlap.
+    lengths : array_like of int, shape (R,)
+        Frames of each recording.
+
+    Raises
+    ------
+    EvaluationError
+        A trigger or an event outside its recording, overlapping events, arrays
+        of different lengths or not integers.
+
+    Examples
+    --------
+    >>> m = match_events(([0, 0, 0, 1], [2, 4, 9, 0], [1, 1, 1, 1]),
+    ...                  ([0, 1], [2, 3], [6, 5], [1, 1]), lengths=[10, 5])
+    >>> m.trigger_kind.tolist(), m.event_trigger.tolist(), m.latency_fraction.tolist()
+    ([1, 2, 0, 0], [0, -1], [0.25, nan])
+    """
+    R = _check_lengths(lengths, "event_metrics")
+    t_rec, t_frame, t_lab = _columns(triggers, _TRIGGER_COLUMNS, "triggers")
+    e_rec, e_on, e_off, e_lab = _columns(events, _EVENT_COLUMNS, "events")
+    n_rec = R.size
+    for name, rec in (("triggers", t_rec), ("events", e_rec)):
+        bad = np.flatnonzero((rec < 0) | (rec >= n_rec))
+        if bad.size:
+            i = int(bad[0])
+            raise EvaluationError(f"{name}.recording of event_metrics must be a row of "
+                                  f"'lengths', 0 .. {n_rec - 1}; got {int(rec[i])} at index {i}")
+    bad = np.flatnonzero((t_frame < 0) | (t_frame >= R[t_rec]))
+    if bad.size:
+        i = int(bad[0])
+        raise EvaluationError(f"trigger {i} of event_metrics is outside its recording "
+                              f"{int(t_rec[i])}: frame {int(t_frame[i])}, but the recording "
+                              f"has frames 0 .. {int(R[t_rec[i]]) - 1}")
+    bad = np.flatnonzero((e_on < 0) | (e_off <= e_on) | (e_off > R[e_rec]))
+    if bad.size:
+        i = int(bad[0])
+        raise EvaluationError(f"event {i} of event_metrics must have 0 <= onset < offset <= "
+                              f"the length of its recording {int(e_rec[i])} "
+                              f"({int(R[e_rec[i]])} frames); got [{int(e_on[i])}, "
+                              f"{int(e_off[i])})")
+    # one axis for all recordings: recording r's frames start at base[r]
+    base = np.concatenate([[0], np.cumsum(R)[:-1]])
+    g_on, g_off = base[e_rec] + e_on, base[e_rec] + e_off
+    order = np.argsort(g_on, kind="stable")
+    s_on, s_off = g_on[order], g_off[order]
+    clash = np.flatnonzero(s_on[1:] < s_off[:-1])
+    if clash.size:
+        a, b = int(order[clash[0]]), int(order[clash[0] + 1])
+        raise EvaluationError(f"events {a} and {b} of event_metrics overlap in recording "
+                              f"{int(e_rec[a])}: [{int(e_on[a])}, {int(e_off[a])}) and "
+                              f"[{int(e_on[b])}, {int(e_off[b])})")
+    g_t = base[t_rec] + t_frame
+    pos = np.searchsorted(s_on, g_t, side="right") - 1
+    safe = np.maximum(pos, 0)
+    inside = (pos >= 0) & (g_t < (s_off[safe] if s_off.size else g_t))
+    t_event = np.where(inside, order[safe] if order.size else -1, -1).astype(np.int64)
+    idx = np.flatnonzero(inside)
+    idx = idx[np.lexsort((t_lab[idx], t_frame[idx], t_event[idx]))]
+    first = np.ones(idx.size, dtype=bool)
+    first[1:] = t_event[idx[1:]] != t_event[idx[:-1]]
+    firsts = idx[first]
+    kind = np.zeros(t_rec.size, dtype=np.int8)
+    kind[idx] = 2
+    kind[firsts] = 1
+    e_trig = np.full(e_rec.size, -1, dtype=np.int64)
+    e_trig[t_event[firsts]] = firsts
+    hit = e_trig >= 0
+    lat = np.full(e_rec.size, np.nan)
+    lat[hit] = t_frame[e_trig[hit]] - e_on[hit] + 1
+    correct = np.zeros(e_rec.size, dtype=bool)
+    correct[hit] = t_lab[e_trig[hit]] == e_lab[hit]
+    return EventMatch(trigger_event=t_event, trigger_kind=kind, event_trigger=e_trig,
+                      latency_frames=lat, latency_fraction=lat / (e_off - e_on),
+                      label_correct=correct)
+
+
+def _ratio(num: np.ndarray, den: np.ndarray) -> np.ndarray:
+    num, den = np.asarray(num, dtype=float), np.asarray(den, dtype=float)
+    out = np.full(np.broadcast(num, den).shape, np.nan)
+    np.divide(num, den, out=out, where=den > 0)
+    return out
+
+
+def _group_median(values: np.ndarray, groups: np.ndarray, n: int) -> np.ndarray:
+    """Median of ``values`` per group ``0 .. n-1`` (NaN for an empty group), sorting once."""
+    o = np.lexsort((values, groups))
+    v = values[o]
+    counts = np.bincount(groups, minlength=n)
+    start = np.cumsum(counts) - counts
+    out = np.full(n, np.nan)
+    has = counts > 0
+    lo, hi = start[has] + (counts[has] - 1) // 2, start[has] + counts[has] // 2
+    out[has] = (v[lo] + v[hi]) / 2
+    return out
+
+
+def _table(rec_t: np.ndarray, kind: np.ndarray, rec_e: np.ndarray, match: EventMatch,
+           background: np.ndarray, frame_rate: float, n: int) -> dict[str, np.ndarray]:
+    """Every metric of :data:`EVENT_METRICS` per group ``0 .. n-1`` (a recording, or one
+    group for the pooled numbers)."""
+    count = lambda g, w=None: np.bincount(g, weights=w, minlength=n)  # noqa: E731
+    n_ev, n_tr = count(rec_e), count(rec_t)
+    det = count(rec_t, kind == 1)
+    fa = count(rec_t, kind == 0)
+    rep = count(rec_t, kind == 2)
+    hit = match.event_trigger >= 0
+    minutes = background / frame_rate / 60.0
+    return {
+        "n_events": n_ev.astype(np.int64), "n_triggers": n_tr.astype(np.int64),
+        "detected": det.astype(np.int64), "missed": (n_ev - det).astype(np.int64),
+        "false_alarms": fa.astype(np.int64), "repeats": rep.astype(np.int64),
+        "precision": _ratio(det, det + fa), "recall": _ratio(det, n_ev),
+        "f1": _ratio(2 * det, det + fa + n_ev), "repeat_fraction": _ratio(rep, n_tr),
+        "background_minutes": minutes, "false_alarms_per_minute": _ratio(fa, minutes),
+        "latency_fraction": _group_median(match.latency_fraction[hit], rec_e[hit], n),
+        "latency_seconds": _group_median(match.latency_frames[hit] / frame_rate, rec_e[hit], n),
+        "label_accuracy": _ratio(count(rec_e, match.label_correct), det),
+    }
+
+
+@dataclass(frozen=True, eq=False)
+class EventMetrics:
+    """The event metrics of triggers on whole recordings (:func:`event_metrics`).
+
+    Attributes
+    ----------
+    pooled : dict of str to float or int
+        Every name of :data:`EVENT_METRICS` over all recordings together (counts
+        summed, medians over all detected events).
+    per_recording : dict of str to ndarray, shape (R,)
+        The same names, one value per recording (NaN where undefined).
+    match : EventMatch
+        Trigger by trigger and event by event.
+    """
+
+    pooled: dict[str, Any]
+    per_recording: dict[str, np.ndarray] = field(repr=False)
+    match: EventMatch = field(repr=False)
+
+    def to_dict(self, recordings: Sequence[str] | None = None) -> dict[str, Any]:
+        """JSON-ready: ``{"pooled": {...}, "per_recording": [{"recording": ..., ...}]}``,
+        NaN as None; ``recordings`` names the rows (default their indices)."""
+        n = len(next(iter(self.per_recording.values())))
+        names = list(range(n)) if recordings is None else [str(r) for r in recordings]
+        if len(names) != n:
+            raise EvaluationError(f"EventMetrics.to_dict: 'recordings' must name {n} "
+                                  f"recordings; got {len(names)}")
+
+        def plain(v: Any) -> Any:
+            return int(v) if isinstance(v, (int, np.integer)) else _float(v)
+
+        rows = [{"recording": names[r], **{k: plain(self.per_recording[k][r])
+                                           for k in EVENT_METRICS}} for r in range(n)]
+        return {"pooled": {k: plain(self.pooled[k]) for k in EVENT_METRICS},
+                "per_recording": rows}
+
+
+def event_metrics(triggers: Any, events: Any, lengths: Any, frame_rate: float) -> EventMetrics:
+    """Score triggers on whole recordings against their events, per recording and pooled.
+
+    Triggers are matched to events by :func:`match_events`: the first
+    trigger inside an event ``[onset, offset)`` of its recording detects it,
+    later ones there are **repeats**, a trigger inside no event is a **false
+    alarm**. Then, with D detected events, FA false alarms, E events:
+
+    ==========================  =======================================================
+    ``precision``               D / (D + FA); repeats are neither (they are counted on
+                                their own)
+    ``recall``                  D / E
+    ``f1``                      2D / (2D + FA + (E - D)), the event F1
+    ``repeats``                 triggers inside an event already detected
+    ``repeat_fraction``         repeats / triggers
+    ``background_minutes``      frames outside every event / ``frame_rate`` / 60
+    ``false_alarms_per_minute`` FA / background minutes
+    ``latency_fraction``        median over detected events of the fraction of the
+                                event seen when it was detected,
+                                ``(frame - onset + 1) / (offset - onset)``
+    ``latency_seconds``         median of ``(frame - onset + 1) / frame_rate``, the
+                                same in seconds
+    ``label_accuracy``          share of the detected events whose detecting trigger
+                                names the event's label
+    ==========================  =======================================================
+
+    A ratio with a zero denominator is NaN (no triggers: no precision; no
+    events: no recall; no detection: no latency). Everything is computed with
+    array operations over all triggers and events at once.
+
+    Parameters
+    ----------
+    triggers : (recording, frame, label)
+        Parallel integer arrays, shape (N,), or a dict with those keys; the
+        recording is a row ``0 .. R-1`` of ``lengths``.
+    events : (recording, onset, offset, label)
+        Parallel integer arrays, shape (E,), or a dict; frames, offset
+        exclusive, events of one recording not overlapping.
+    lengths : array_like of int, shape (R,)
+        Frames of each recording.
+    frame_rate : float
+        Frames per second (for the minutes and the seconds).
+
+    Returns
+    -------
+    EventMetrics
+
+    Raises
+    ------
+    EvaluationError
+        See :func:`match_events`; a frame rate that is not a positive number.
+
+    Examples
+    --------
+    Two recordings at 10 frames/s. In the first, a trigger at frame 2 detects
+    the event [2, 6) having seen 1 of its 4 frames, frame 4 repeats, frame 9 is
+    a false alarm; the event of the second recording is missed, and its frame 0
+    is a false alarm:
+
+    >>> m = event_metrics(triggers=([0, 0, 0, 1], [2, 4, 9, 0], [1, 1, 1, 1]),
+    ...                   events=([0, 1], [2, 3], [6, 5], [1, 2]),
+    ...                   lengths=[10, 5], frame_rate=10.0)
+    >>> {k: m.pooled[k] for k in ("detected", "missed", "false_alarms", "repeats")}
+    {'detected': 1, 'missed': 1, 'false_alarms': 2, 'repeats': 1}
+    >>> round(m.pooled["precision"], 4), m.pooled["recall"], round(m.pooled["f1"], 4)
+    (0.3333, 0.5, 0.4)
+    >>> m.pooled["latency_fraction"], m.pooled["latency_seconds"], m.pooled["label_accuracy"]
+    (0.25, 0.1, 1.0)
+    >>> round(m.pooled["false_alarms_per_minute"], 4)   # 2 over 9 background frames = 0.9 s
+    133.3333
+    >>> m.per_recording["recall"].tolist(), m.per_recording["false_alarms"].tolist()
+    ([1.0, 0.0], [1, 1])
+    """
+    if isinstance(frame_rate, bool) or not isinstance(frame_rate, (int, float, np.integer,
+                                                                   np.floating)) \
+            or not math.isfinite(frame_rate) or frame_rate <= 0:
+        raise EvaluationError(f"The 'frame_rate' parameter of event_metrics must be a positive "
+                              f"number of frames per second; got {frame_rate!r}")
+    match = match_events(triggers, events, lengths)
+    R = _check_lengths(lengths, "event_metrics")
+    t_rec = _columns(triggers, _TRIGGER_COLUMNS, "triggers")[0]
+    e_rec, e_on, e_off, _ = _columns(events, _EVENT_COLUMNS, "events")
+    background = R - np.bincount(e_rec, weights=e_off - e_on, minlength=R.size)
+    rate = float(frame_rate)
+    per = _table(t_rec, match.trigger_kind, e_rec, match, background, rate, R.size)
+    pooled = _table(np.zeros_like(t_rec), match.trigger_kind, np.zeros_like(e_rec), match,
+                    np.array([background.sum()]), rate, 1)
+    return EventMetrics(pooled={k: v[0].item() for k, v in pooled.items()},
+                        per_recording=per, match=match)
 
 
 # ---------------------------------------------------------------------------------------
