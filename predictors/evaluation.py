@@ -568,9 +568,12 @@ _EVENT_COLUMNS = ("recording", "onset", "offset", "label")
 
 
 def _columns(value: Any, names: tuple[str, ...], param: str) -> list[np.ndarray]:
-    """A tuple of parallel integer arrays (or a mapping with those names), checked."""
+    """Parallel integer arrays: a tuple, a mapping with those names, or an object with those
+    attributes (a detector's ``Triggers``), checked."""
     owner = "event_metrics"
-    if isinstance(value, dict):
+    if not isinstance(value, dict) and all(hasattr(value, n) for n in names):
+        value = [getattr(value, n) for n in names]
+    elif isinstance(value, dict):
         missing = [n for n in names if n not in value]
         if missing:
             raise EvaluationError(f"The {param!r} parameter of {owner} must have the keys "
@@ -643,7 +646,9 @@ def match_events(triggers: Any, events: Any, lengths: Any) -> EventMatch:
     Parameters
     ----------
     triggers : (recording, frame, label)
-        Three parallel integer arrays of shape (N,) (or a dict with those keys):
+        Three parallel integer arrays of shape (N,) (or a dict with those keys,
+        or an object with those attributes, such as
+        :class:`predictors.window_baseline.Triggers`):
         the recording's row (``0 .. R-1``), the frame it fired at (``0 ..
         lengths[r]-1``), the class it named.
     events : (recording, onset, offset, label)
@@ -839,7 +844,8 @@ def event_metrics(triggers: Any, events: Any, lengths: Any, frame_rate: float) -
     Parameters
     ----------
     triggers : (recording, frame, label)
-        Parallel integer arrays, shape (N,), or a dict with those keys; the
+        Parallel integer arrays, shape (N,), or a dict with those keys, or an
+        object with those attributes (a detector's ``Triggers``); the
         recording is a row ``0 .. R-1`` of ``lengths``.
     events : (recording, onset, offset, label)
         Parallel integer arrays, shape (E,), or a dict; frames, offset

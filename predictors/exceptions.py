@@ -11,8 +11,10 @@ and one ``except PredictorError`` catches them all::
     ├── StatsInputError          predictors.stats          tables the ANOVA or Tukey's test cannot run on
     ├── ModelFileError           predictors.lstm           an unreadable or corrupted model file (.path)
     ├── EKNNError                predictors.eknn           input the EK-NN classifier cannot work with
-    └── PrefixStatsError         predictors.prefix_stats   input the prefix statistics cannot be used with
-        └── PrefixStatsFileError                           an unreadable prefix-statistics file (.path)
+    ├── PrefixStatsError         predictors.prefix_stats   input the prefix statistics cannot be used with
+    │   └── PrefixStatsFileError                           an unreadable prefix-statistics file (.path)
+    └── WindowBaselineError      predictors.window_baseline  input or parameters the window detector refuses
+        └── WindowBaselineFileError                        an unreadable window-detector file (.path)
 
 They are not evidence-theory concepts, so they do not derive from
 :class:`evidence.EvidenceError` (the core's own errors); an error of the core
@@ -35,7 +37,8 @@ class PredictorError(ValueError):
 
 class _FileError:
     """What the model-file errors share: ``Error(path, message)`` reads ``model file 'PATH':
-    message`` and keeps ``.path`` (``ModelFileError``, ``PrefixStatsFileError``)."""
+    message`` and keeps ``.path`` (``ModelFileError``, ``PrefixStatsFileError``,
+    ``WindowBaselineFileError``)."""
 
     def __init__(self, path: str | os.PathLike[str], message: str) -> None:
         super().__init__(f"model file '{os.fspath(path)}': {message}")
