@@ -7,8 +7,12 @@ import errno
 import os
 import zipfile
 
+import pickle
+
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from earlyturn.data import RecordingsError
 from earlyturn.data.dataset import open_dataset
@@ -148,6 +152,47 @@ def test_subset_remaps_events_and_select_channels_keeps_them():
     assert np.array_equal(c.X[..., 0], r.X[..., 1], equal_nan=True)
     with pytest.raises(RecordingsError, match="unknown: \\['zz'\\]"):
         r.select_channels(["zz"])
+
+
+@st.composite
+def valid_recordings(draw):
+    """Valid recordings with random, non-overlapping events, given in any order."""
+    R = draw(st.integers(1, 4))
+    lengths = draw(st.lists(st.integers(1, 30), min_size=R, max_size=R))
+    k = draw(st.integers(2, 4))
+    ev = []
+    for r, T in enumerate(lengths):
+        cuts = sorted(draw(st.sets(st.integers(0, T), max_size=6)))
+        ev += [(r, a, b, draw(st.integers(1, k - 1))) for a, b in zip(cuts[::2], cuts[1::2])]
+    ev = draw(st.permutations(ev))
+    X = np.full((R, max(lengths), 2), np.nan)
+    for r, T in enumerate(lengths):
+        X[r, :T] = r + np.arange(2 * T).reshape(T, 2)
+    e = np.array(ev, dtype=np.int64).reshape(-1, 4)
+    return FramedRecordings(X=X, lengths=lengths, recording=[f"r{r}" for r in range(R)],
+                            subject=[r % 2 for r in range(R)], channels=["a.x", "a.y"],
+                            sensors=["a", "a"], frame_rate=5.0,
+                            classes=[f"c{j}" for j in range(k)], event_recording=e[:, 0],
+                            event_onset=e[:, 1], event_offset=e[:, 2], event_label=e[:, 3])
+
+
+@given(valid_recordings())
+def test_the_per_frame_views_agree_with_the_events(r):
+    labels, index = r.frame_labels(), r.event_index()
+    assert ((labels == -1) == ~r.valid).all()
+    assert ((index >= 0) == (labels > 0)).all()
+    assert (labels[index >= 0] == r.event_label[index[index >= 0]]).all()
+    assert r.background_frames().tolist() == (labels == 0).sum(axis=1).tolist()
+    assert np.all(np.diff(r.event_recording * 1000 + r.event_onset) > 0)
+    for rows in ([r.n_recordings - 1], list(range(r.n_recordings))[::-1]):
+        s = r.subset(rows)
+        assert np.array_equal(s.frame_labels(), r.frame_labels()[rows][:, : s.max_length])
+
+
+def test_it_pickles_and_stays_read_only():
+    r = FramedRecordings(**_arrays())
+    back = pickle.loads(pickle.dumps(r))
+    assert back == r and not back.X.flags.writeable and not back.event_onset.flags.writeable
 
 
 # -- files --------------------------------------------------------------------------------------

@@ -537,6 +537,13 @@ class FramedRecordings:
 
     __hash__ = None  # type: ignore[assignment]  # holds arrays; equality is by value
 
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        # unpickled arrays (a worker process of run_folds) come back writeable: read-only again
+        for key, value in state.items():
+            if isinstance(value, np.ndarray) and value.flags.writeable:
+                value.setflags(write=False)
+            object.__setattr__(self, key, value)
+
     # -- files --------------------------------------------------------------------------------
     def save(self, path: str | os.PathLike[str], compress: bool = True) -> Path:
         """Write the recordings file ``path`` (``.npz``, as given), atomically.
