@@ -6,6 +6,7 @@ and adds itself to the one :data:`app` through a ``register(app)`` function:
 - ``earlyturn.commands.data``: ``simulate``, ``segment``, ``info``
 - ``earlyturn.commands.experiments``: ``run``, ``evaluate``, ``reproduce``, ``replay``
 - ``earlyturn.commands.live``: ``live``, ``stream-sim``
+- ``earlyturn.commands.detect``: ``detect``
 
 Every verb reports the user's errors the same way: an
 :class:`~earlyturn.errors.EarlyturnError` or a
@@ -38,6 +39,7 @@ COMMAND_MODULES = (
     "earlyturn.commands.data",
     "earlyturn.commands.experiments",
     "earlyturn.commands.live",
+    "earlyturn.commands.detect",
 )
 
 
