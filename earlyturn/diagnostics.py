@@ -346,7 +346,10 @@ def _coverage(y: np.ndarray, p1: np.ndarray, bel: np.ndarray, pl: np.ndarray,
 
     yy = np.repeat(y[:, None], p1.shape[1], axis=1)
     frac, rows = coverage_bins(yy, p1, bel, pl, bins)
-    return {"bins": rows, "covered_fraction": frac, "mean_width": float((pl - bel).mean())}
+    n = sum(r["n"] for r in rows)
+    consistent = sum(r["n"] for r in rows if r["consistent"]) / max(n, 1)
+    return {"bins": rows, "covered_fraction": frac, "consistent_fraction": consistent,
+            "mean_width": float((pl - bel).mean())}
 
 
 def _pool_faults(per_fold: list[dict[str, Any]]) -> dict[str, Any]:

@@ -425,7 +425,9 @@ def _diagnostic_lines(doc: dict[str, Any]) -> list[str]:
             lines += [f"**Coverage of [bel, pl] of class 1**: in "
                       f"{100 * cov['covered_fraction']:.1f} % of the frames (binned by the fused "
                       f"BetP) the observed frequency of class 1 lies between the bin's mean "
-                      f"belief and mean plausibility; mean width pl − bel "
+                      f"belief and mean plausibility (in "
+                      f"{100 * cov.get('consistent_fraction', float('nan')):.1f} % the interval "
+                      f"meets the 95 % Wilson interval of that frequency); mean width pl − bel "
                       f"{cov['mean_width']:.3f}. Mean conflict K over all test frames "
                       f"{dg.get('conflict_mean', float('nan')):.3f}.", ""]
         fl = dg.get("faults")

@@ -424,7 +424,11 @@ def coverage_bins(y: np.ndarray, p1: np.ndarray, bel: np.ndarray, pl: np.ndarray
     bins; a bin covers when the observed frequency of class 1 of its masses
     (labels ``y``) lies between their mean belief and mean plausibility of
     class 1. Returns the fraction of masses in covering bins, and per
-    non-empty bin its edges, count, frequency, mean bel, mean pl, covered.
+    non-empty bin its edges, count, frequency, mean bel, mean pl, covered,
+    and ``consistent``: whether [bel, pl] meets the 95 % Wilson interval of
+    the frequency (a bin of 1,000 frames that saw class 1 in 0.1 % of them
+    does not prove a probability of 0.1 %; the strict ``covered`` is the
+    headline figure, this one says how much of a miss is sampling).
     """
     p1, bel, pl, y = (np.asarray(a).ravel() for a in (p1, bel, pl, y))
     edges = np.linspace(0, 1, bins + 1)
@@ -437,10 +441,22 @@ def coverage_bins(y: np.ndarray, p1: np.ndarray, bel: np.ndarray, pl: np.ndarray
         f = float((y[sel] == 1).mean())
         lo, hi = float(bel[sel].mean()), float(pl[sel].mean())
         ok = lo - 1e-12 <= f <= hi + 1e-12
+        w_lo, w_hi = wilson_interval(f, int(sel.sum()))
         rows.append({"bin": [float(edges[b]), float(edges[b + 1])], "n": int(sel.sum()),
-                     "frequency": f, "bel": lo, "pl": hi, "covered": bool(ok)})
+                     "frequency": f, "bel": lo, "pl": hi, "covered": bool(ok),
+                     "consistent": bool(lo <= w_hi + 1e-12 and hi >= w_lo - 1e-12)})
         covered += int(sel.sum()) if ok else 0
     return covered / max(len(y), 1), rows
+
+
+def wilson_interval(p: float, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
+    """The Wilson score interval of a binomial proportion ``p`` observed in ``n`` trials."""
+    if n <= 0:
+        return 0.0, 1.0
+    d = 1.0 + z * z / n
+    c = (p + z * z / (2 * n)) / d
+    h = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
+    return float(max(0.0, c - h)), float(min(1.0, c + h))
 
 
 def binned_coverage(y: np.ndarray, fused: np.ndarray, bins: int = 10) -> float:

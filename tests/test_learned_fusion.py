@@ -311,3 +311,34 @@ def test_the_learned_fusion_widens_its_output_and_decides_the_same(learned, spli
     np.testing.assert_allclose(out, stack.widen(core), rtol=0, atol=1e-15)
     valid = np.asarray(test.valid)
     np.testing.assert_allclose(out[..., 3][valid], r * core[..., 3][valid] + 1 - r, atol=1e-12)
+
+
+def test_wilson_interval_worked_values():
+    from earlyturn.stack import wilson_interval
+
+    # Wilson (1927) / Newcombe (1998) table: 0 of 10 -> [0, 0.2775]; 15 of 148 -> [0.0624, 0.1605]
+    lo, hi = wilson_interval(0.0, 10)
+    assert lo == 0.0 and abs(hi - 0.2775) < 5e-5
+    lo, hi = wilson_interval(15 / 148, 148)
+    assert abs(lo - 0.0624) < 5e-5 and abs(hi - 0.1605) < 5e-5
+    assert wilson_interval(0.3, 0) == (0.0, 1.0)
+
+
+def test_coverage_bins_strict_and_consistent():
+    from earlyturn.stack import coverage_bins
+
+    # one bin (BetP 0.02): 1,000 masses with bel = pl = 0.02, class 1 seen 5 times (0.5 %)
+    y = np.zeros(1000, dtype=int)
+    y[:5] = 1
+    p = np.full(1000, 0.02)
+    frac, rows = coverage_bins(y, p, p, p)
+    assert frac == 0.0 and rows[0]["covered"] is False
+    # 0.02 lies above the Wilson interval of 5/1000 ([0.0021, 0.0117]): not consistent either
+    assert rows[0]["consistent"] is False
+    # with 15 of 1,000 (1.5 %: [0.0091, 0.0246]) it is consistent, still not covered
+    y[:15] = 1
+    frac, rows = coverage_bins(y, p, p, p)
+    assert frac == 0.0 and rows[0]["consistent"] is True
+    # an interval [0.01, 0.03] covers 1.5 %
+    frac, rows = coverage_bins(y, p, p - 0.01, p + 0.01)
+    assert frac == 1.0 and rows[0]["covered"] and rows[0]["consistent"]
