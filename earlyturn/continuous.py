@@ -277,7 +277,8 @@ def fit_rule(score: Any, events: Any, lengths: Any, frame_rate: float,
 
     Thresholds: ``thresholds`` quantiles of the valid scores (evenly spaced
     in probability from 0.5 to 0.999, so the grid follows the scores' scale)
-    and 0.05 .. 0.95 in steps of 0.05; persistence :data:`PERSISTENCE_S`
+    and 0.05 .. 0.95 in steps of 0.05, and the largest score (a rule that never fires,
+    when every trigger costs more than it saves); persistence :data:`PERSISTENCE_S`
     seconds; re-arm :data:`REARM`. Ties go to the higher threshold, then the
     shorter persistence. Scored by :func:`predictors.evaluation.event_metrics`
     with labels from ``pignistic`` (arg-max among the event classes).
@@ -294,9 +295,9 @@ def fit_rule(score: Any, events: Any, lengths: Any, frame_rate: float,
     vals = s[valid & np.isfinite(s)]
     if not vals.size:
         raise ContinuousError("fit_rule: no finite score in the recordings")
-    grid = np.unique(np.round(np.concatenate([
+    grid = np.unique(np.concatenate([np.round(np.concatenate([
         np.quantile(vals, np.linspace(0.5, 0.999, int(thresholds))),
-        np.arange(0.05, 0.951, 0.05)]), 6))
+        np.arange(0.05, 0.951, 0.05)]), 6), [vals.max()]]))
     grid = grid[(grid >= 0) & (grid < 1)]
     pig = None if pignistic is None else np.asarray(pignistic, dtype=np.float64)
     if pig is not None and pig.ndim == 2:
