@@ -191,7 +191,10 @@ class StackSettings:
     then refitted on all training subjects. ``candidates`` names what may be
     fused (:data:`CANDIDATES`): ``lstm`` and ``logistic`` per sensor,
     ``*_all`` on all channels, ``context`` (task progress with the expected
-    length) and ``previous`` (the recursion).
+    length) and ``previous`` (the recursion). With ``lost_sensor_copies``
+    (and two or more sensors) the calibration also sees a copy of every
+    validation segment with one sensor, drawn at random, lost throughout, so
+    that the discounts hold when a source falls silent.
     """
 
     candidates: tuple[str, ...] = CANDIDATES
@@ -199,6 +202,7 @@ class StackSettings:
     per_class: bool = True
     time_dependent: bool = True
     penalty: float = 1e-4
+    lost_sensor_copies: bool = True
 
 
 @dataclass(frozen=True)

@@ -141,13 +141,16 @@ class LearnedFusion:
         dropped; an all-channel source reads the dropped sensors' channels filled
         in (:func:`earlyturn.models.impute_dropped`: last delivered values, the
         training means before the first), as the single all-channel models do,
-        and is vacuous only where every sensor is dropped.
+        and is vacuous only until the first frame that delivers any sensor (a
+        frame where every sensor is dropped after that still carries the prefix
+        seen so far, held, as it does for the single models; vacuous there, it
+        left the fusion to the context prior under bursts of dropout).
         """
         from evidence.sources import FusionState
 
         n, l_max = len(seg.lengths), int(seg.X.shape[1])
         pad = np.arange(l_max)[None, :] >= np.asarray(seg.lengths)[:, None]
-        all_drop = smask.all(axis=-1) | pad
+        all_drop = np.logical_and.accumulate(smask.all(axis=-1), axis=1) | pad
         x_all = None
         feats = None
         cols = []
@@ -228,16 +231,36 @@ class LearnedFusion:
                           len(self.sensors), 2)
         vals = self.values(model, val, smask, cheap, l_med)
         at = prefix_positions(val.lengths, taus)
+        y_cal, len_cal, subj_cal = (np.asarray(val.y), np.asarray(val.lengths),
+                                    np.asarray(val.subject))
+        if len(np.unique(subj_cal)) < 2:
+            # one validation subject: its segments are the groups the cross-fit splits
+            subj_cal = np.arange(len(y_cal))
+        at_cal = at
+        n_lost = 0
+        if getattr(self.config.stack, "lost_sensor_copies", False) and len(self.sensors) > 1:
+            # discounts fitted with every source present under-trust the sources left when
+            # one sensor drops out (redundant sources were discounted for being redundant):
+            # the calibration also sees each validation segment with one sensor lost
+            rng = np.random.default_rng(int(self.config.seed) + 23)
+            lost = rng.integers(0, len(self.sensors), len(y_cal))
+            sm_lost = smask.copy()
+            sm_lost[np.arange(len(y_cal)), :, lost] = True
+            vals = np.concatenate([vals, self.values(model, val, sm_lost, cheap, l_med)])
+            y_cal, len_cal, subj_cal = (np.concatenate([a, a]) for a in (y_cal, len_cal,
+                                                                          subj_cal))
+            at_cal = np.concatenate([at, at])
+            n_lost = int(len(lost))
         cal = self._calibrator(l_med)
-        cal.fit(vals, np.asarray(val.y), np.asarray(val.lengths), at)
+        cal.fit(vals, y_cal, len_cal, at_cal)
         self.calibrator_ = cal
         t_cal = time.perf_counter() - t0 - t_inner
         # the output discount is chosen on masses the calibrator did not see: each half
         # of the validation subjects is fused by a calibrator fitted on the other half
         # (chosen in-sample, it widened the intervals by 0.005 and covered 0 % on test)
-        fused_val = self._cross_fitted(vals, val, at, l_med)
+        fused_val = self._cross_fitted(vals, y_cal, len_cal, subj_cal, at_cal, l_med)
         self.output_reliability_, coverage = interval_reliability(
-            fused_val, np.asarray(val.y), at, COVERAGE_TARGET)
+            fused_val, y_cal, at_cal, COVERAGE_TARGET)
         t_cross = time.perf_counter() - t0 - t_inner - t_cal
         self.cheap_ = self._fit_cheap(train)
         self.expected_length_ = float(np.median(np.asarray(train.lengths)))
@@ -248,6 +271,7 @@ class LearnedFusion:
             "sources": list(self.names), "recursion": self.recursion,
             "validation_subjects": [v.item() if hasattr(v, "item") else v for v in val_subjects],
             "n_validation_segments": int(len(val.lengths)),
+            "n_lost_sensor_copies": n_lost,
             "validation_nll": float(cal.nll_),
             "output_reliability": self.output_reliability_,
             "validation_coverage": coverage,
@@ -268,17 +292,15 @@ class LearnedFusion:
                                 time_dependent=st.time_dependent, recursion=self.recursion,
                                 t_ref=l_med, l2=st.penalty)
 
-    def _cross_fitted(self, vals: np.ndarray, val: Any, at: np.ndarray,
-                      l_med: float) -> np.ndarray:
+    def _cross_fitted(self, vals: np.ndarray, y: np.ndarray, lengths: np.ndarray,
+                      subj: np.ndarray, at: np.ndarray, l_med: float) -> np.ndarray:
         """Fused validation masses, each half fused by a calibrator fitted on the other.
 
-        The halves split the validation subjects (seeded); with one validation
-        subject, its segments. A half left empty falls back to the full
-        calibrator's (in-sample) masses.
+        The halves split the groups ``subj`` (the validation subjects, or with
+        one validation subject its segments; seeded), so a segment and its
+        lost-sensor copy stay in one half. A half left empty falls back to
+        the full calibrator's (in-sample) masses.
         """
-        y = np.asarray(val.y)
-        lengths = np.asarray(val.lengths)
-        subj = np.asarray(val.subject)
         rng = np.random.default_rng(int(self.config.seed) + 17)
         uniq = np.unique(subj)
         if len(uniq) >= 2:

@@ -152,9 +152,11 @@ def test_the_test_subject_never_reaches_the_fit(split, monkeypatch):
     assert any(groups == set(np.unique(train.subject).tolist()) for _, groups in seen)
     # the calibrator sees exactly the validation subjects' segments; the two cross-fits
     # that choose the output discount see the two halves of them
+    # (twice over: each also with one sensor lost throughout, stack.lost_sensor_copies)
     n_val = int(np.isin(train.subject, model.val_subjects_).sum())
-    assert n_values[0] == n_val
-    assert len(n_values) == 3 and sum(n_values[1:]) == n_val and min(n_values[1:]) > 0
+    copies = 2 if len(model.sensors_) > 1 else 1
+    assert n_values[0] == copies * n_val
+    assert len(n_values) == 3 and sum(n_values[1:]) == copies * n_val and min(n_values[1:]) > 0
 
 
 def test_leaking_the_test_subject_would_change_the_model(split):
@@ -201,6 +203,29 @@ def test_every_sensor_dropped_leaves_only_the_context(learned, split):
     for j, name in enumerate(stack.names):
         if name != "context":
             assert np.allclose(vals[:, :, j, 3], 1.0), name
+
+
+def test_a_frame_with_every_sensor_dropped_after_data_holds_the_prefix(learned, split):
+    """Every sensor dropped at frames 3..5 (after data came): the all-channel sources read
+    the held values there, as the single models do, instead of going vacuous; per-sensor
+    sources are vacuous there."""
+    from earlyturn.models import impute_dropped
+
+    _, _, test = split
+    stack = learned.stack_
+    l_max = np.asarray(test.X).shape[1]
+    pad = np.arange(l_max)[None, :] >= np.asarray(test.lengths)[:, None]
+    smask = np.repeat(pad[:, :, None], len(learned.sensors_), 2)
+    smask[:, 3:6, :] = True
+    vals = stack.values(learned, test, smask, stack.cheap_, stack.expected_length_)
+    filled = impute_dropped(test, smask & ~pad[..., None], stack.sensors, stack.channel_mean_)
+    for j, name in enumerate(stack.names):
+        if name.endswith(":all"):
+            want = stack.cheap_[name].evaluate(filled, mask=pad).values
+            np.testing.assert_allclose(vals[:, :, j], want, rtol=0, atol=1e-12)
+            assert not np.allclose(vals[:, 3:6, j, 3], 1.0), name
+        elif name.partition(":")[0] in ("lstm", "logistic"):
+            assert np.allclose(vals[:, 3:6, j, 3], 1.0), name
 
 
 def test_saved_learned_fusion_predicts_the_same(learned, split, tmp_path):
