@@ -215,8 +215,11 @@ def _figure(path: Path, recs: Any, row: int, trace: dict[str, np.ndarray],
                        clip_on=False, **style)
         a1.set_ylim(-0.1, 1.1)
         a1.set_ylabel("request")
-        a1.legend(loc="upper right", fontsize=7, ncol=5)
-        a1.set_title(f"{recs.recording[row]} (subject {recs.subject[row]}): green = true events")
+        # above the axes: inside it would hide the triggers drawn at the top
+        a1.legend(loc="lower left", bbox_to_anchor=(0.0, 1.0), fontsize=7, ncol=5,
+                  frameon=False)
+        fig.suptitle(f"{recs.recording[row]} (subject {recs.subject[row]}): green = true "
+                     f"events", fontsize=10)
         a2.plot(t, trace["conflict"], color="tab:red", lw=0.7)
         a2.set_ylabel("conflict K")
         a2.set_ylim(0, 1)
