@@ -599,6 +599,20 @@ def test_a_stream_that_appears_while_running_and_does_not_fit_is_refused_not_fat
                                              "channel labels and 3 channels")
 
 
+def test_a_session_without_keep_frames_keeps_nothing_per_frame(world):
+    """``earlyturn live`` runs for hours with keep_frames=False: the summary has counts only.
+    (The session kept every frame's publication time anyway: a float a frame, 2 MiB an hour.)"""
+    sfx = unique_suffix()
+    cfg = LiveConfig(resolve_timeout=0.1, output_name="belief" + sfx).with_suffix(sfx)
+    with LiveSession(world["models"], cfg, keep_frames=False) as sess:
+        sess.connect(timeout=0.1)
+        sess.start()
+        seen = []
+        summary = sess.run(max_frames=30, on_frame=seen.append)  # 1.5 s, no sensor at all
+    assert summary.n_frames == 30 and [f.index for f in seen] == list(range(30))
+    assert summary.frames == [] and summary.published.shape == (0,)
+
+
 @pytest.mark.parametrize("mode", ["stall", "disconnect"])
 def test_stream_sim_loops_on_with_increasing_stamps_and_withholds_dropped_frames(world, mode):
     from earlyturn.live import StreamSim, load_for_streaming

@@ -41,9 +41,11 @@ class LiveSummary:
     Attributes
     ----------
     frames : list of LiveFrame
-        Every frame emitted, in order (kept when ``keep_frames``).
+        Every frame emitted, in order (kept when ``keep_frames``; else empty).
     published : ndarray, shape (n_frames,)
-        LSL local clock when each frame was pushed to the outlet.
+        LSL local clock when each frame was pushed to the outlet (kept when
+        ``keep_frames``; else empty, so that a session of hours keeps nothing
+        per frame).
     n_frames, n_deadline : int
         Frames emitted, and of those by the deadline.
     late, non_monotonic, invalid, received : dict of str to int
@@ -234,7 +236,8 @@ class LiveSession:
         limit = max_frames if max_frames is not None else (
             None if duration is None else int(math.floor(duration * self.engine.rate + 1e-9)))
         frames: list[LiveFrame] = []
-        published: list[float] = []
+        published: list[float] = []  # with keep_frames only: one float per frame adds up
+        n_out = 0
         was = {n: False for n in self.streams}
         last_offsets = -np.inf
         ever = False
@@ -276,16 +279,16 @@ class LiveSession:
                 for f in new:
                     row = frame_row(f, self.sensors, self.hypothesis)
                     self._outlet.push_sample(row, self._local_of(self.engine.start + f.time))
-                    published.append(pylsl.local_clock())
+                    n_out += 1
+                    if self.keep_frames:
+                        published.append(pylsl.local_clock())
+                        frames.append(f)
                     if self.record is not None:
                         self._out_ts.append(self.engine.start + f.time)
                         self._out_rows.append(row)
-                    if self.keep_frames:
-                        frames.append(f)
                     if on_frame is not None:
                         on_frame(f)
-                done = len(published)
-                if limit is not None and done >= limit:
+                if limit is not None and n_out >= limit:
                     break
                 if stop is not None and stop.is_set():
                     break
