@@ -119,7 +119,7 @@ def _feed_all(engine, rec, chunk=None, rng=None, now=None):
 # ----------------------------------------------------------------------------- the engine
 
 def test_engine_fed_a_whole_recording_equals_replay(model, recording, replayed):
-    eng = LiveFusion(model, start=recording.start)
+    eng = LiveFusion(model, start=recording.start, horizon=None)  # all of it arrives at once
     _feed_all(eng, recording)
     frames = eng.poll(recording.start + CROP + 1.0, limit=replayed.n_frames)
     assert [f.index for f in frames] == list(range(replayed.n_frames))
@@ -139,7 +139,7 @@ def test_chunking_arrival_order_and_poll_cadence_do_not_change_the_frames(
         model, recording, replayed, chunk, seed, step):
     """Samples are placed by timestamp: how they are chunked, the order chunks arrive in
     (before their frames go out) and how often the engine is polled do not matter."""
-    eng = LiveFusion(model, start=recording.start)
+    eng = LiveFusion(model, start=recording.start, horizon=None)  # all of it arrives at once
     _feed_all(eng, recording, chunk=chunk, rng=np.random.default_rng(seed))
     frames, now = [], recording.start
     while len(frames) < replayed.n_frames:  # bounded: the clock passes the end in finite steps
@@ -256,6 +256,29 @@ def test_non_finite_timestamps_are_dropped_and_counted_values_make_a_channel_mis
     f0, f1 = eng.poll(0.11)
     assert eng.invalid["Myo-EMG"] == 2 and eng.received["Myo-EMG"] == 4
     assert f0.present["myo"] and not f1.present["myo"]  # as the aligner treats recordings
+
+
+def test_samples_stamped_past_the_horizon_are_invalid_not_held(model):
+    """A device clock that jumps forward: its samples are dropped and counted at once, not
+    kept (with their memory) until the clock reaches them; the stream holds no frame with
+    them, and its samples count again once its clock is back (the soak's forward jumps)."""
+    from earlyturn.live import FUTURE_HORIZON
+
+    eng = LiveFusion(model, start=0.0, timeout=0.5, grace=0.05)
+    assert eng.horizon == FUTURE_HORIZON == 1.0
+    eng.push("Myo-EMG", *_emg(np.arange(0, 0.1, 0.005)), now=0.1)
+    eng.push("Myo-EMG", *_emg(np.arange(0.1, 0.2, 0.005) + 3.0), now=0.2)  # jumped 3 s ahead
+    assert eng.invalid["Myo-EMG"] == 20 and eng.received["Myo-EMG"] == 20
+    out = eng.poll(0.3)  # frames 0..4: the jumped samples neither fill nor complete them
+    assert [f.present["myo"] for f in out] == [True, True, False, False, False]
+    assert [f.by for f in out[2:]] == ["deadline"] * 3
+    eng.push("Myo-EMG", *_emg(np.array([0.95, 1.2])), now=0.3)  # within the horizon: kept
+    assert eng.invalid["Myo-EMG"] == 20 and eng.received["Myo-EMG"] == 22
+    off = LiveFusion(model, start=0.0, horizon=None)
+    off.push("Myo-EMG", *_emg(np.array([100.0])), now=0.0)
+    assert off.invalid["Myo-EMG"] == 0
+    with pytest.raises(LiveError, match="horizon parameter of LiveFusion"):
+        LiveFusion(model, start=0.0, horizon=-1)
 
 
 @pytest.mark.parametrize("stream, shape, message", [

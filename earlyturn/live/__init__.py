@@ -30,7 +30,14 @@ import X`` keeps working; ``earlyturn.live_sim`` is a deprecated alias of
 """
 
 from earlyturn.live.config import OUTPUT_NAME, LiveConfig, LiveError, StreamSelector
-from earlyturn.live.engine import SLOW_LOOKAHEAD, LiveFrame, LiveFusion, lookahead, output_labels
+from earlyturn.live.engine import (
+    FUTURE_HORIZON,
+    SLOW_LOOKAHEAD,
+    LiveFrame,
+    LiveFusion,
+    lookahead,
+    output_labels,
+)
 from earlyturn.live.lsl import (
     LOOPBACK_CONFIG,
     SIM_DESC,
@@ -51,7 +58,7 @@ from earlyturn.live.sim import (
 __all__ = [
     "LOOPBACK_CONFIG", "OUTPUT_NAME", "LiveError", "import_pylsl", "StreamSelector",
     "LiveConfig", "LiveFrame", "LiveFusion", "LiveSession", "LiveSummary", "select_channels",
-    "output_labels", "stream_labels",
+    "output_labels", "stream_labels", "FUTURE_HORIZON",
     # public before, outside __all__
     "SIM_DESC", "SLOW_LOOKAHEAD", "lookahead", "unique_suffix", "iter_frames",
     # earlyturn.live_sim's

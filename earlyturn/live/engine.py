@@ -47,8 +47,8 @@ from earlyturn.data.channels import STREAM_ORDER, STREAMS, StreamSpec
 from earlyturn.data.framing import FRAME_RATE, FrameAligner, hold_fill
 from earlyturn.live.config import LiveConfig, LiveError
 
-__all__ = ["LiveFrame", "LiveFusion", "SLOW_LOOKAHEAD", "lookahead", "output_labels",
-           "frame_row"]
+__all__ = ["LiveFrame", "LiveFusion", "SLOW_LOOKAHEAD", "FUTURE_HORIZON", "lookahead",
+           "output_labels", "frame_row"]
 
 
 @dataclass(frozen=True)
@@ -102,6 +102,12 @@ class LiveFrame:
 SLOW_LOOKAHEAD = 0.9
 
 
+#: Seconds after the session clock's ``now`` past which a sample's timestamp cannot be right
+#: (a device clock that jumped forward): such samples are dropped and counted as invalid,
+#: instead of being held, with their memory, until the clock reaches them.
+FUTURE_HORIZON = 1.0
+
+
 def lookahead(spec: StreamSpec) -> float:
     """How far past its last sample a stream's data is known complete (s): 0 but for slow streams."""
     return SLOW_LOOKAHEAD / spec.srate if "slow" in spec.kinds else 0.0
@@ -137,6 +143,11 @@ class LiveFusion:
     window : int, optional
         Frames after which the context and the recursion restart (default the
         model's expected segment length, as replay).
+    horizon : float or None
+        Samples stamped more than this many seconds after the ``now`` of their
+        :meth:`push` are dropped and counted in :attr:`invalid` (default
+        :data:`FUTURE_HORIZON`); None accepts any stamp, for feeding a whole
+        recording at once.
 
     Attributes
     ----------
@@ -147,7 +158,7 @@ class LiveFusion:
     """
 
     def __init__(self, model: Any, start: float, *, timeout: float = 0.5, grace: float = 0.05,
-                 window: int | None = None) -> None:
+                 window: int | None = None, horizon: float | None = FUTURE_HORIZON) -> None:
         from earlyturn.models import load_fusion_model
 
         if isinstance(model, str | os.PathLike):
@@ -158,6 +169,10 @@ class LiveFusion:
                             f"{model.config.name!r} is a {model.config.combiner!r} fusion, which "
                             f"`earlyturn replay` runs but the live engine does not stream yet.")
         cfg = LiveConfig(timeout=timeout, grace=grace, window=window)  # validates
+        if horizon is not None and not (isinstance(horizon, int | float) and horizon >= 0):
+            raise LiveError(f"The horizon parameter of LiveFusion must be None or a number of "
+                            f"seconds >= 0; got {horizon!r} instead.")
+        self.horizon = None if horizon is None else float(horizon)
         self.model = model
         self.timeout, self.grace = float(cfg.timeout), float(cfg.grace)
         self.sensors: list[str] = list(model.sensors_)
@@ -205,7 +220,7 @@ class LiveFusion:
 
     @property
     def invalid(self) -> dict[str, int]:
-        """Per stream, samples dropped for a non-finite timestamp."""
+        """Per stream, samples dropped for a non-finite timestamp or one past the horizon."""
         return {n: f.invalid for n, f in self._feeds.items()}
 
     @property
@@ -272,6 +287,8 @@ class LiveFusion:
                             f"{v.shape} instead.")
         feed.last_seen = max(feed.last_seen, float(now))
         ok = np.isfinite(ts)
+        if self.horizon is not None:
+            ok &= ts <= float(now) + self.horizon  # NaN compares False: already out
         if not ok.all():
             feed.invalid += int((~ok).sum())
             ts, v = ts[ok], v[ok]
