@@ -121,7 +121,7 @@ def test_dataset_metadata_writers(tmp_path, disk_full):
 def test_segments_writer_fails_mid_write_without_a_trace(tmp_path, disk_full):
     from predictors.segments import Segments
 
-    from test_segments import make_arrays
+    from tests.predictors.test_segments import make_arrays
 
     seg = Segments(**make_arrays())
     target = seg.save(tmp_path / "seg.npz")
