@@ -3,7 +3,9 @@
 The hub of earlyturn. A :class:`Frame` is an ordered, immutable set of
 hypotheses; a :class:`Mass` holds one basic belief assignment per batch
 position, with ``values.shape == batch_shape + (2**len(frame),)`` (subset <->
-bitmask, bit i <-> ``frame[i]``). Combination rules, transforms, discounting,
+bitmask, bit i <-> ``frame[i]``); a :class:`SparseMass` holds the same as
+focal sets (uint64 bitmasks) and their masses, for frames too large for
+``2**n`` values (up to 64 hypotheses). Combination rules, transforms, discounting,
 decisions, the evidence-source interface and registry, and the per-frame
 fusion engine all live here. Nothing in this package knows about surgeons,
 sensors or torch.
@@ -28,6 +30,7 @@ _EXPORTS: dict[str, str] = {
     # frames and masses
     "Frame": "evidence._frame",
     "Mass": "evidence._mass",
+    "SparseMass": "evidence._sparse",
     # combination and measures
     "combine": "evidence._rules",
     "conflict": "evidence._rules",
@@ -85,6 +88,7 @@ if TYPE_CHECKING:  # pragma: no cover - what type checkers see; at run time the 
     from evidence._rules import (
         combine as combine, conflict as conflict, decombine as decombine, RULES as RULES,
         weight_of_conflict as weight_of_conflict)
+    from evidence._sparse import SparseMass as SparseMass
     from evidence._trace import Trace as Trace
     from evidence.calibration import (
         contextual_discount as contextual_discount, FusionCalibrator as FusionCalibrator)

@@ -789,6 +789,11 @@ class Mass:
         return {self._frame.subset(a): float(self._values[a])
                 for a in self._focal_order(np.flatnonzero(self._values).tolist())}
 
+    def to_sparse(self) -> Any:
+        """This mass as an :class:`evidence.SparseMass`: its non-zero entries as focal slots (``from_dense``)."""
+        from evidence._sparse import SparseMass
+        return SparseMass.from_dense(self)
+
     def focal_sets(self) -> list[frozenset[str]]:
         """The subsets with non-zero mass at some batch position, by size then frame order."""
         return [self._frame.subset(a) for a in self._focal_order(_fmt.focal_columns(self._values).tolist())]

@@ -46,6 +46,7 @@ import numpy as np
 
 from evidence import _fmt, _jit
 from evidence._mass import Mass, _check_total, _common_frame, _snap, normalize_values
+from evidence._sparse import SparseMass, combine_sparse, conflict_sparse, nonempty_sum_sparse
 from evidence.exceptions import DogmaticSourceError, InvalidMassError
 
 __all__ = ["combine", "conflict", "weight_of_conflict", "decombine", "RULES"]
@@ -463,18 +464,28 @@ RULES: Mapping[str, Callable[..., np.ndarray]] = MappingProxyType({
 # ---------------------------------------------------------------------------
 # the Mass-level API
 # ---------------------------------------------------------------------------
-def _collect(masses: Any, more: tuple[Any, ...], owner: str) -> list[Mass]:
-    if isinstance(masses, Mass):
+def _items(masses: Any, more: tuple[Any, ...], owner: str) -> list[Any]:
+    if isinstance(masses, (Mass, SparseMass)):
         items = [masses, *more]
     else:
         try:
             items = [*masses, *more]
         except TypeError:
             raise TypeError(
-                f"The 'masses' parameter of {owner} must be a Mass or a sequence of Mass. "
+                f"The 'masses' parameter of {owner} must be a Mass, a SparseMass or a sequence of them. "
                 f"Got {type(masses).__name__}.") from None
     if not items:
         raise ValueError(f"{owner} needs at least one mass. Got an empty sequence.")
+    return items
+
+
+def _is_sparse(items: Sequence[Any]) -> bool:
+    """Whether any item is a SparseMass: then the sparse route takes them all (dense ones converted)."""
+    return any(isinstance(m, SparseMass) for m in items)
+
+
+def _collect(masses: Any, more: tuple[Any, ...], owner: str) -> list[Mass]:
+    items = _items(masses, more, owner)
     _common_frame(items, owner)
     return items
 
@@ -499,10 +510,14 @@ def combine(masses: Mass | Sequence[Mass], *more: Mass, rule: str = "dempster",
 
     Parameters
     ----------
-    masses : Mass or sequence of Mass
+    masses : Mass or sequence of Mass (or SparseMass)
         The masses (further masses may follow positionally:
         ``combine(m1, m2, m3)`` is ``combine([m1, m2, m3])``). Batch shapes
-        broadcast; the result has the broadcast batch shape.
+        broadcast; the result has the broadcast batch shape. If any of them
+        is an :class:`~evidence.SparseMass`, the dense ones are converted
+        (``SparseMass.from_dense``) and the result is a ``SparseMass``;
+        sparse masses take the rules ``"dempster"``, ``"conjunctive"``,
+        ``"disjunctive"``, ``"yager"`` and ``"average"``.
     rule : str, default "dempster"
         One of :data:`RULES`:
 
@@ -572,7 +587,7 @@ def combine(masses: Mass | Sequence[Mass], *more: Mass, rule: str = "dempster",
     >>> ev.combine([d1, d2], rule="yager")
     m({tumour}=0.0001, Ω=0.9999)
     """
-    items = _collect(masses, more, "combine")
+    items = _items(masses, more, "combine")
     if not isinstance(rule, str) or rule not in RULES:
         raise ValueError(
             f"The 'rule' parameter of combine must be one of {sorted(RULES)}. Got {rule!r} instead.")
@@ -583,6 +598,9 @@ def combine(masses: Mass | Sequence[Mass], *more: Mass, rule: str = "dempster",
             "The 'on_total_conflict' parameter of combine must be 'raise' or 'nan'. "
             f"Got {on_total_conflict!r} instead.")
     src = _names(items, names, "combine")
+    if _is_sparse(items):
+        return combine_sparse(items, rule, on_total_conflict=on_total_conflict, sources=src, weights=weights)
+    _common_frame(items, "combine")
     _broadcast_batch(items, "combine")
     arrays = [m.values for m in items]
     fn = RULES[rule]
@@ -649,7 +667,10 @@ def conflict(masses: Mass | Sequence[Mass], *more: Mass) -> np.ndarray:
     >>> float(ev.conflict(ev.Mass.bayesian(f, [0.5, 0.5]), ev.Mass.bayesian(f, [0.5, 0.5])))
     0.5
     """
-    items = _collect(masses, more, "conflict")
+    items = _items(masses, more, "conflict")
+    if _is_sparse(items):
+        return conflict_sparse(items, "conflict")
+    _common_frame(items, "conflict")
     _broadcast_batch(items, "conflict")
     return np.clip(1.0 - _nonempty_sum(items), 0.0, 1.0)
 
@@ -672,9 +693,13 @@ def weight_of_conflict(masses: Mass | Sequence[Mass], *more: Mass) -> np.ndarray
     >>> float(ev.weight_of_conflict(ev.Mass.categorical(f, "a"), ev.Mass.categorical(f, "b")))
     inf
     """
-    items = _collect(masses, more, "weight_of_conflict")
-    _broadcast_batch(items, "weight_of_conflict")
-    s = np.clip(_nonempty_sum(items), 0.0, 1.0)
+    items = _items(masses, more, "weight_of_conflict")
+    if _is_sparse(items):
+        s = np.clip(nonempty_sum_sparse(items, "weight_of_conflict"), 0.0, 1.0)
+    else:
+        _common_frame(items, "weight_of_conflict")
+        _broadcast_batch(items, "weight_of_conflict")
+        s = np.clip(_nonempty_sum(items), 0.0, 1.0)
     with np.errstate(divide="ignore"):
         return -np.log(s)
 
@@ -716,6 +741,9 @@ def decombine(combined: Mass, removed: Mass, *, rule: str = "conjunctive") -> Ma
     >>> ev.decombine(ev.combine([m1, m2], rule="conjunctive"), m2)
     m({a}=0.3, {a, b}=0.3, Ω=0.4)
     """
+    if _is_sparse([combined, removed]):
+        raise TypeError("decombine works on dense masses (it divides commonalities of every subset); got an "
+                        "evidence.SparseMass. Convert with .to_dense() where the frame is small enough.")
     items = _collect([combined, removed], (), "decombine")
     if rule not in ("conjunctive", "dempster"):
         raise ValueError(

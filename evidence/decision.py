@@ -67,6 +67,7 @@ import numpy as np
 from evidence._deprecation import warn_renamed
 from evidence._fmt import popcount
 from evidence._mass import Mass
+from evidence._sparse import SparseMass
 
 __all__ = ["decide", "max_pignistic", "max_belief", "max_plausibility",
            "interval_dominance", "singleton_belief", "singleton_plausibility", "METHODS"]
@@ -75,21 +76,25 @@ __all__ = ["decide", "max_pignistic", "max_belief", "max_plausibility",
 _RENAMED = {"bel": "belief", "pl": "plausibility"}
 
 
-def _check(m: Any, owner: str) -> Mass:
-    if not isinstance(m, Mass):
-        raise TypeError(f"{owner} takes an evidence.Mass. Got {type(m).__name__}.")
+def _check(m: Any, owner: str) -> Mass | SparseMass:
+    if not isinstance(m, (Mass, SparseMass)):
+        raise TypeError(f"{owner} takes an evidence.Mass or evidence.SparseMass. Got {type(m).__name__}.")
     return m
 
 
-def singleton_belief(m: Mass) -> np.ndarray:
+def singleton_belief(m: Mass | SparseMass) -> np.ndarray:
     """``bel({ω}) = m({ω})`` of every hypothesis, ``batch_shape + (n,)``."""
     _check(m, "singleton_belief")
+    if isinstance(m, SparseMass):
+        return m.singleton_belief()
     return np.array(m.values[..., 1 << np.arange(len(m.frame))])
 
 
-def singleton_plausibility(m: Mass) -> np.ndarray:
+def singleton_plausibility(m: Mass | SparseMass) -> np.ndarray:
     """``pl({ω}) = Σ_{A ∋ ω} m(A)`` of every hypothesis, ``batch_shape + (n,)``."""
     _check(m, "singleton_plausibility")
+    if isinstance(m, SparseMass):
+        return m.singleton_plausibility()
     return m._singleton_sums(m.values)
 
 
@@ -160,8 +165,10 @@ def _resolve_method(method: Any, owner: str, param: str = "method") -> str:
     return method
 
 
-def _choose(m: Mass, method: str) -> np.ndarray:
+def _choose(m: Mass | SparseMass, method: str) -> np.ndarray:
     """The one implementation behind :func:`decide` (``method`` already canonical)."""
+    if isinstance(m, SparseMass):
+        return _choose_sparse(m, method)
     v = m.values
     n = len(m.frame)
     if method == "interval":
@@ -189,12 +196,34 @@ def _choose(m: Mass, method: str) -> np.ndarray:
     return np.where(none, -1, out).astype(np.int64)
 
 
-def decide(m: Mass, method: str = "pignistic", *, names: bool = False) -> Any:
+def _choose_sparse(m: SparseMass, method: str) -> np.ndarray:
+    """:func:`_choose` on a sparse mass: the same rules, scores summed over the focal slots."""
+    n = len(m.frame)
+    if method == "interval":
+        keep = interval_dominance(m)
+        out = np.where(keep.sum(axis=-1) == 1, np.argmax(keep, axis=-1), -1)
+    elif n == 2:
+        out = (m.mass(2) > m.mass(1)).astype(np.int64)
+    else:
+        if method == "pignistic":
+            score = m._pignistic_scores()
+        elif method == "belief":
+            score = m.singleton_belief()
+        else:
+            score = m.singleton_plausibility()
+        out = np.argmax(score, axis=-1)
+    none = m.mass(()) >= 1.0
+    if n > 1:
+        none = none | (m.mass(m.frame.full) >= 1.0)
+    return np.where(none, -1, out).astype(np.int64)
+
+
+def decide(m: Mass | SparseMass, method: str = "pignistic", *, names: bool = False) -> Any:
     """Pick a hypothesis per batch position: the project's one decision function.
 
     Parameters
     ----------
-    m : Mass
+    m : Mass or SparseMass
         Any ``batch_shape``.
     method : {"pignistic", "belief", "plausibility", "interval"}
         See the module docstring. ``"bel"`` and ``"pl"`` are deprecated
@@ -214,7 +243,7 @@ def decide(m: Mass, method: str = "pignistic", *, names: bool = False) -> Any:
     Raises
     ------
     TypeError
-        ``m`` is not an :class:`evidence.Mass`.
+        ``m`` is not an :class:`evidence.Mass` or :class:`evidence.SparseMass`.
     ValueError
         An unknown ``method`` (the known ones named).
     """

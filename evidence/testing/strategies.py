@@ -6,6 +6,9 @@ Importing this module needs the ``hypothesis`` package (a test extra).
 - :func:`batch_shapes` — the batch shapes the suite parametrises over.
 - :func:`masses` — valid :class:`~evidence.Mass` objects, optionally batched,
   normalised, non-dogmatic, Bayesian or with few focal sets.
+- :func:`sparse_masses` — the same masses as :class:`~evidence.SparseMass`,
+  their slots shuffled, split into duplicates and padded with zero slots
+  (the forms that mean the same mass).
 
 The masses are built from positive weights on a drawn set of focal sets, so
 they include exact zeros, tiny masses and masses with a single focal set, the
@@ -31,7 +34,7 @@ from hypothesis import strategies as st
 from evidence._frame import Frame
 from evidence._mass import Mass
 
-__all__ = ["frames", "batch_shapes", "masses", "BATCH_SHAPES"]
+__all__ = ["frames", "batch_shapes", "masses", "sparse_masses", "BATCH_SHAPES"]
 
 #: The batch shapes the test suite parametrises over.
 BATCH_SHAPES: tuple[tuple[int, ...], ...] = ((), (3,), (2, 3))
@@ -105,3 +108,47 @@ def masses(draw: Any, frame: Frame | st.SearchStrategy[Frame] | None = None,
     rows = [draw(_one_mass(frame, normalized, nondogmatic, bayesian, max_focal)) for _ in range(count)]
     values = np.stack(rows).reshape(batch_shape + (frame.size,))
     return Mass(frame, values)
+
+
+@st.composite
+def sparse_masses(draw: Any, frame: Frame | st.SearchStrategy[Frame] | None = None,
+                  batch_shape: tuple[int, ...] | st.SearchStrategy[tuple[int, ...]] = (),
+                  **kwargs: Any) -> Any:
+    """Valid :class:`~evidence.SparseMass` objects: a drawn :func:`masses` in sparse form.
+
+    The slots are drawn too: their order is shuffled, some masses are split
+    over two slots of the same focal set (duplicates add up) and zero-valued
+    slots with arbitrary focal sets pad the rows, so every representation of
+    one mass is exercised. ``kwargs`` go to :func:`masses`. Use ``.to_dense()``
+    for the dense mass it equals.
+    """
+    from evidence._sparse import SparseMass
+
+    dense = draw(masses(frame, batch_shape, **kwargs))
+    f = dense.frame
+    rows = dense.values.reshape(-1, f.size)
+    seed = draw(st.integers(0, 2**32 - 1))
+    rng = np.random.default_rng(seed)
+    split = draw(st.booleans())
+    pad = draw(st.integers(0, 2))
+    row_slots = []
+    for row in rows:
+        focal = [int(a) for a in np.flatnonzero(row)]
+        vals = [float(row[a]) for a in focal]
+        if split and focal:
+            i = int(rng.integers(len(focal)))
+            part = vals[i] * float(rng.uniform(0.1, 0.9))
+            focal.append(focal[i])
+            vals.append(vals[i] - part)
+            vals[i] = part
+        order = rng.permutation(len(focal))
+        row_slots.append(([focal[i] for i in order], [vals[i] for i in order]))
+    width = max(len(fv[0]) for fv in row_slots) + pad
+    fo = np.zeros((len(rows), width), np.uint64)
+    va = np.zeros((len(rows), width))
+    for r, (fs, vs) in enumerate(row_slots):
+        fo[r, :len(fs)] = fs
+        va[r, :len(vs)] = vs
+        fo[r, len(fs):] = rng.integers(0, f.size, width - len(fs))   # padding: any focal set, mass 0
+    shape = dense.batch_shape + (width,)
+    return SparseMass(f, fo.reshape(shape), va.reshape(shape))
