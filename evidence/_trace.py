@@ -23,6 +23,7 @@ import numpy as np
 
 from evidence._frame import Frame
 from evidence._mass import Mass
+from evidence._sparse import SparseMass
 from evidence.decision import _resolve_method, decide
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -89,8 +90,8 @@ class Trace:
     frame : Frame
     source_names : sequence of str
         In fusion order (the last axis of ``present``).
-    fused : Mass
-        Batch ``(*lead, T)``.
+    fused : Mass or SparseMass
+        Batch ``(*lead, T)`` (sparse when the fusion ran on sparse masses).
     conflict : ndarray, ``(*lead, T)``
         K of the conjunctive combination of every (discounted) source mass at
         that frame, in [0, 1] (0 when every source is dropped).
@@ -195,14 +196,24 @@ class Trace:
                 f"high-conflict frames={hc})")
 
     def allclose(self, other: Trace, *, rtol: float = 1e-9, atol: float = 1e-12) -> bool:
-        """Same sources, presence, decisions, and masses and conflict equal within tolerance."""
+        """Same sources, presence, decisions, and masses and conflict equal within tolerance.
+
+        Sparse and dense masses compare by the mass of every subset
+        (:meth:`SparseMass.allclose <evidence.SparseMass.allclose>`).
+        """
+        def close(a: Mass | SparseMass, b: Mass | SparseMass) -> bool:
+            if isinstance(a, SparseMass):
+                return a.allclose(b, rtol=rtol, atol=atol)
+            if isinstance(b, SparseMass):
+                return b.allclose(a, rtol=rtol, atol=atol)
+            return bool(np.allclose(a.values, b.values, rtol=rtol, atol=atol))
+
         return (self.frame == other.frame and self.source_names == other.source_names
                 and self.batch_shape == other.batch_shape
                 and bool(np.array_equal(self.present, other.present))
-                and np.allclose(self.fused.values, other.fused.values, rtol=rtol, atol=atol)
+                and close(self.fused, other.fused)
                 and np.allclose(self.conflict, other.conflict, rtol=rtol, atol=atol)
-                and all(np.allclose(self.sources[s].values, other.sources[s].values, rtol=rtol, atol=atol)
-                        for s in self.source_names))
+                and all(close(self.sources[s], other.sources[s]) for s in self.source_names))
 
     # -- files -----------------------------------------------------------------
     def _meta(self) -> dict[str, Any]:
@@ -221,6 +232,12 @@ class Trace:
         suffix = path.suffix.lower()
         if suffix not in (".npz", ".csv"):
             raise ValueError(f"The 'path' parameter of Trace.save must end in .npz or .csv. Got {str(path)!r}.")
+        if isinstance(self.fused, SparseMass):
+            raise ValueError(
+                f"Trace.save: this trace holds sparse masses (evidence.SparseMass, a frame of {len(self.frame)} "
+                "hypotheses), and the trace file format stores dense masses (one value per subset). Save "
+                "trace.fused.focal, trace.fused.values and trace.conflict yourself, e.g. with numpy.savez, or "
+                "convert with trace.fused.to_dense() where the frame is small.")
         from evidence.files import atomic_write
 
         if suffix == ".npz":
@@ -347,8 +364,12 @@ class Trace:
         if not results:
             raise ValueError("Trace.from_frames needs at least one FrameResult. Got none.")
         ax = results[0].fused.ndim  # the new time axis goes after the lead axes
-        fused = Mass.stack([r.fused for r in results], axis=ax)
-        sources = {s: _wrap(frame, np.stack([r._own[s] for r in results], axis=ax)) for s in source_names}
+        if isinstance(results[0].fused, SparseMass):    # the sparse engine's frames
+            fused = SparseMass.stack([r.fused for r in results], axis=ax)
+            sources = {s: SparseMass.stack([r._own[s] for r in results], axis=ax) for s in source_names}
+        else:
+            fused = Mass.stack([r.fused for r in results], axis=ax)
+            sources = {s: _wrap(frame, np.stack([r._own[s] for r in results], axis=ax)) for s in source_names}
         return cls(frame, source_names, fused, np.stack([r.conflict for r in results], axis=ax), sources,
                    np.stack([r.present for r in results], axis=ax),
                    np.stack([r.decision for r in results], axis=ax), conflict_threshold,

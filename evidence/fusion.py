@@ -21,6 +21,14 @@ A dropped source (dropout mask True, or a frame past its segment's length)
 contributes the vacuous mass, the neutral element of the conjunctive rules;
 when every source is dropped the fused mass is vacuous and ``K = 0``.
 
+Large frames: when a source returns an :class:`~evidence.SparseMass` (focal
+sets as uint64 bitmasks, the only form a frame of more than about 20
+hypotheses can take), the run goes through the sparse engine: the other
+sources' dense masses are converted, and the discounting, the combination
+nodes (``dempster``, ``conjunctive``, ``disjunctive``, ``yager``,
+``average``) and ``K`` work on focal sets; the trace holds sparse masses.
+The recursion (a recursive source) has no sparse route and is refused.
+
 This module runs sources; it does not find them (:mod:`evidence._registry`)
 or describe dropout (:mod:`evidence.dropout`). Its pieces live beside it:
 the result and its files in :mod:`evidence._trace` (re-exported here as
@@ -49,15 +57,17 @@ from typing import Any
 import networkx as nx
 import numpy as np
 
-from evidence import _jit, _recursion
+from evidence import _fmt, _jit, _recursion
 from evidence._commonality import (_commonality, _conflict_from_q, _dempster_from_q, _from_commonality,
                                    _raise_node_conflict)
 from evidence._frame import Frame
 from evidence._mass import Mass
+from evidence._sparse import (SPARSE_LIMIT, SPARSE_RULES, SparseMass, _frame_label, combine_with_conflict,
+                              conflict_sparse, vacate)
 from evidence._trace import Trace, _wrap
 from evidence.decision import _resolve_method, decide
 from evidence.dropout import dropout_mask
-from evidence.exceptions import FrameMismatchError, InvalidMassError
+from evidence.exceptions import FrameMismatchError, InvalidFrameError, InvalidMassError
 from evidence.sources import ATTRIBUTES, EvidenceSource, FusionState, mask_values
 
 __all__ = ["Fusion", "Trace", "FrameResult"]
@@ -102,6 +112,7 @@ class FrameResult:
         self.fused = fused
         self.conflict = conflict
         # the sources' masses are kept as arrays and wrapped on access: a stream rarely reads them all
+        # (sparse masses are kept as they are)
         self._own = {k: (v.values if isinstance(v, Mass) else v) for k, v in sources.items()}
         self._frame = fused.frame
         self.present = present
@@ -109,9 +120,9 @@ class FrameResult:
         self.high_conflict = high_conflict
 
     @property
-    def sources(self) -> dict[str, Mass]:
+    def sources(self) -> dict[str, Mass | SparseMass]:
         """Each source's own mass at this frame (vacuous when dropped), batch ``lead``."""
-        return {k: _wrap(self._frame, v) for k, v in self._own.items()}
+        return {k: (v if isinstance(v, SparseMass) else _wrap(self._frame, v)) for k, v in self._own.items()}
 
     def __repr__(self) -> str:
         return (f"FrameResult(t={self.t}, fused={self.fused!r}, conflict={np.round(self.conflict, 4)!r}, "
@@ -179,6 +190,19 @@ class Fusion:
     parallel prefix product of ``(2**n - 1)``-square matrices (frames of up to
     four hypotheses). Any other recursion (another rule, a source that is not
     a constant discount) loops over time, vectorised over the lead batch.
+
+    **Sparse masses.** If any source returns an :class:`~evidence.SparseMass`,
+    :meth:`run` and :meth:`step` use the sparse engine (dense outputs of the
+    other sources are converted): discounting, every node by its rule, and K
+    from the output node's conjunctive fold (or one more fold over every
+    input); the trace's masses are sparse. The nodes may use ``dempster``,
+    ``conjunctive``, ``disjunctive``, ``yager`` and ``average``. A frame too
+    large for even one dense mass (``2**n`` over ``evidence._fmt.DENSE_LIMIT``)
+    can only run so: another rule, or a recursive source, is refused when the
+    fusion is built; more than 64 hypotheses (the width of a focal set) too.
+    On a smaller frame, a recursive source with sparse masses is refused at
+    :meth:`run` / :meth:`step` (the recursion's routes need the commonality of
+    every subset).
 
     Examples
     --------
@@ -257,6 +281,28 @@ class Fusion:
         self._rules = {n: self._graph.nodes[n]["rule"] for n in self._order}
         self._plan = [(s, s.name, f"discount:{s.name}", bool(s.needs_input)) for s in srcs]
         self._labels = {n: self._inputs(n) for n in self._order}
+        self._check_large_frame()
+
+    def _check_large_frame(self) -> None:
+        """Frames too large for one dense mass run sparse only: refuse what the sparse engine cannot do, now."""
+        n = len(self.frame)
+        if n > SPARSE_LIMIT:
+            raise InvalidFrameError(
+                f"Fusion: the frame has {n} hypotheses ({_frame_label(self.frame)}); a dense mass stops at about 20 "
+                f"(evidence._fmt.DENSE_LIMIT) and a sparse one at {SPARSE_LIMIT} (one bit of a uint64 focal set per "
+                "hypothesis), so no mass of this frame can be fused.")
+        if (1 << n) <= _fmt.DENSE_LIMIT:
+            return
+        for node in self._order:
+            if self._rules[node] not in SPARSE_RULES:
+                raise ValueError(
+                    f"Fusion: node {node!r} uses the rule {self._rules[node]!r}, but a frame of {n} hypotheses is too "
+                    f"large for dense masses and the sparse masses take the rules {list(SPARSE_RULES)} only.")
+        if self._recursive:
+            raise ValueError(
+                f"Fusion: the recursive source(s) {self._recursive!r} cannot run on a frame of {n} hypotheses: the "
+                "recursion's routes work on the dense commonalities of every subset (2**n values per frame), and "
+                "sparse masses have no recursion route.")
 
     # -- topology ----------------------------------------------------------------
     def _build_graph(self, topology: Any, rule: str, rules: Mapping[str, Any]) -> nx.DiGraph:
@@ -382,8 +428,8 @@ class Fusion:
     # -- helpers -------------------------------------------------------------------
     def _check_mass(self, src: EvidenceSource, m: Any, shape: tuple[int, ...], where: str) -> np.ndarray:
         if not isinstance(m, Mass):
-            raise InvalidMassError(f"Fusion: source {src.name!r}.{where} must return an evidence.Mass. "
-                                   f"Got {type(m).__name__}.")
+            raise InvalidMassError(f"Fusion: source {src.name!r}.{where} must return an evidence.Mass (or an "
+                                   f"evidence.SparseMass). Got {type(m).__name__}.")
         if m.frame != self.frame:
             raise FrameMismatchError(f"Fusion: source {src.name!r}.{where} returned a mass on {m.frame!r}; "
                                      f"expected {self.frame!r}.")
@@ -391,6 +437,59 @@ class Fusion:
             raise InvalidMassError(f"Fusion: source {src.name!r}.{where} must return batch shape {shape}. "
                                    f"Got {m.batch_shape}.")
         return m.values
+
+    def _check_sparse(self, src: EvidenceSource, m: Any, shape: tuple[int, ...], where: str,
+                      mask: np.ndarray) -> SparseMass:
+        """A source's output for the sparse engine: checked, dense converted, dropped positions vacuous."""
+        if isinstance(m, Mass):
+            self._check_mass(src, m, shape, where)
+            m = SparseMass.from_dense(m)
+        elif not isinstance(m, SparseMass):
+            raise InvalidMassError(f"Fusion: source {src.name!r}.{where} must return an evidence.Mass or an "
+                                   f"evidence.SparseMass. Got {type(m).__name__}.")
+        if m.frame != self.frame:
+            raise FrameMismatchError(f"Fusion: source {src.name!r}.{where} returned a mass on "
+                                     f"{_frame_label(m.frame)}; expected {_frame_label(self.frame)}.")
+        if m.batch_shape != shape:
+            raise InvalidMassError(f"Fusion: source {src.name!r}.{where} must return batch shape {shape}. "
+                                   f"Got {m.batch_shape}.")
+        if np.any(mask) and not np.all(m.mass(self.frame.full)[mask] == 1.0):
+            m = vacate(m, mask)   # the source ignored its mask: dropped positions are vacuous anyway
+        return m
+
+    def _discounted_sparse(self, name: str, m: SparseMass) -> SparseMass:
+        r = self.discount.get(name, 1.0)
+        return m if r == 1.0 else m.discount(r)
+
+    def _combine_sparse(self, node: str, masses: Mapping[str, SparseMass], where: str,
+                        t0: int | None) -> tuple[SparseMass, np.ndarray | None]:
+        """One combination node on sparse masses: (mass, K of its conjunctive combination or None)."""
+        labels = self._labels[node]
+        what = f"{where}, node {node!r}"
+
+        def raise_at(zero: np.ndarray) -> None:
+            _raise_node_conflict(zero, labels, what, t0)
+
+        return combine_with_conflict([masses[k] for k in self._keys[node]], self._rules[node], sources=labels,
+                                     owner=what, with_conflict=True, where=raise_at)
+
+    def _fuse_sparse(self, own: Mapping[str, SparseMass], where: str,
+                     t0: int | None) -> tuple[SparseMass, np.ndarray]:
+        """Discount, every node in order, and K: the sparse engine of one batch (a run, or a step)."""
+        if self._recursive:
+            raise ValueError(
+                f"{where}: the sources returned sparse masses, but the recursive source(s) {self._recursive!r} "
+                "need the dense engine: the recursion's routes work on the commonalities of every subset. Fuse "
+                "dense masses, or leave the recursion out of a sparse fusion.")
+        vals: dict[str, SparseMass] = {f"discount:{n}": self._discounted_sparse(n, m) for n, m in own.items()}
+        Ks: dict[str, Any] = {}
+        for node in self._order:
+            vals[node], Ks[node] = self._combine_sparse(node, vals, where, t0)
+        if len(self._order) == 1 and Ks[self._output] is not None:
+            conflict = Ks[self._output]
+        else:
+            conflict = conflict_sparse([vals[f"discount:{n}"] for n in self._names], where)
+        return vals[self._output], conflict
 
     def _shape(self, inputs: Mapping[str, Any], n_frames: int | None,
                lengths: Any) -> tuple[tuple[int, ...], int, dict[str, np.ndarray]]:
@@ -556,11 +655,15 @@ class Fusion:
         vals: dict[str, np.ndarray] = {}
         state = FusionState(t=None, lengths=L, previous=None, offset=int(offset), batch_shape=shape)
         columns = np.moveaxis(mask, -1, 0)  # columns[j]: source j's mask, (*lead, T)
+        raw = {s.name: s.evaluate(arrays.get(s.name), mask=columns[j], state=state)
+               for j, s in enumerate(self.sources) if s.name not in self._recursive}
+        if any(isinstance(m, SparseMass) for m in raw.values()):
+            return self._run_sparse(raw, mask, columns, shape, lead, L, initial)
         for j, s in enumerate(self.sources):
             if s.name in self._recursive:
                 continue
             mj = columns[j]
-            m = s.evaluate(arrays.get(s.name), mask=mj, state=state)
+            m = raw[s.name]
             v = self._check_mass(s, m, shape, "evaluate()")
             # read only the dropped frames' m(Ω), not the whole array again
             if not np.all(v[np.nonzero(mj) + (-1,)] == 1.0):
@@ -605,6 +708,20 @@ class Fusion:
             fused, conflict, sources = _recursion.run_fast(self, vals, own, mask, lead, T, initial, downstream,
                                                            block)
         return Trace._of_run(mask, self.frame, names, _wrap(self.frame, fused), conflict, sources, None, None,
+                             self.conflict_threshold, self.decision, L)
+
+    def _run_sparse(self, raw: Mapping[str, Any], mask: np.ndarray, columns: np.ndarray, shape: tuple[int, ...],
+                    lead: tuple[int, ...], L: np.ndarray | None, initial: Any) -> Trace:
+        """:meth:`run` on sparse masses (some source returned a :class:`SparseMass`): the sparse engine."""
+        if initial is not None and (not isinstance(initial, (Mass, SparseMass)) or initial.frame != self.frame
+                                    or initial.batch_shape != lead):
+            raise ValueError(f"The 'initial' parameter of Fusion.run must be a mass on {_frame_label(self.frame)} "
+                             f"with batch shape {lead}. Got {initial!r}.")
+        own = {s.name: self._check_sparse(s, raw[s.name], shape, "evaluate()", columns[j])
+               for j, s in enumerate(self.sources) if s.name in raw}
+        fused, conflict = self._fuse_sparse(own, "Fusion.run", 0)
+        names = self._names
+        return Trace._of_run(mask, self.frame, names, fused, conflict, {s: own[s] for s in names}, None, None,
                              self.conflict_threshold, self.decision, L)
 
     # -- streaming -----------------------------------------------------------------
@@ -671,14 +788,19 @@ class Fusion:
         state = FusionState(t=t, lengths=L, previous=st["previous"], offset=0, batch_shape=lead)
         own: dict[str, np.ndarray] = {}
         vals: dict[str, np.ndarray] = {}
+        raw = []
         for j, (s, name, key, takes_input) in enumerate(self._plan):
             x = None
             if takes_input:
                 if name not in inputs:
                     raise ValueError(f"Fusion.step: the source {name!r} needs an input x_t of shape (*lead, C).")
                 x = np.asarray(inputs[name])
+            raw.append(s.step(x, dropped=d[..., j], state=state))
+        if any(isinstance(m, SparseMass) for m in raw):
+            return self._step_sparse(raw, d, lead, t)
+        for j, (s, name, key, takes_input) in enumerate(self._plan):
             dj = d[..., j]
-            v = self._check_mass(s, s.step(x, dropped=dj, state=state), lead, "step()")
+            v = self._check_mass(s, raw[j], lead, "step()")
             if dj.any():
                 v = mask_values(v, dj)
             own[name] = v
@@ -688,6 +810,17 @@ class Fusion:
             vals[n], Ks[n] = self._combine(n, vals, f"Fusion.step, frame {t}", None)
         fused = _wrap(self.frame, vals[self._output])
         conflict = self._conflict([vals[k] for _, _, k, _ in self._plan], Ks)
+        st["previous"] = fused
+        st["t"] = t + 1
+        return FrameResult(t, fused, conflict, own, ~d, decide(fused, self.decision),
+                           conflict > self.conflict_threshold)
+
+    def _step_sparse(self, raw: Sequence[Any], d: np.ndarray, lead: tuple[int, ...], t: int) -> FrameResult:
+        """:meth:`step` on sparse masses (some source returned a :class:`SparseMass`)."""
+        st = self._stream
+        own = {name: self._check_sparse(s, raw[j], lead, "step()", d[..., j])
+               for j, (s, name, _, _) in enumerate(self._plan)}
+        fused, conflict = self._fuse_sparse(own, f"Fusion.step, frame {t}", None)
         st["previous"] = fused
         st["t"] = t + 1
         return FrameResult(t, fused, conflict, own, ~d, decide(fused, self.decision),
