@@ -13,9 +13,9 @@ from typer.testing import CliRunner
 
 from earlyturn.commands.experiments import register
 from earlyturn.configs import MAIN_CONFIGS, load_config
-from tests.test_experiments import toy_segments
+from tests.earlyturn.test_experiments import toy_segments
 
-DOCS = Path(__file__).resolve().parents[1] / "docs" / "cli.md"
+DOCS = Path(__file__).resolve().parents[2] / "docs" / "cli.md"
 
 
 @pytest.fixture(scope="module")

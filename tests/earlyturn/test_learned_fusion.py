@@ -10,7 +10,7 @@ import pytest
 from earlyturn import experiments as X
 from earlyturn.configs import MAIN_CONFIGS, NAMED_CONFIGS, budget, get_config
 from earlyturn.stack import validation_subjects
-from tests.test_experiments import toy_segments
+from tests.earlyturn.test_experiments import toy_segments
 
 
 def tiny(name, **kw):

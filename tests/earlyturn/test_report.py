@@ -10,7 +10,7 @@ import pytest
 from earlyturn import experiments as X
 from earlyturn import report as R
 from earlyturn.configs import get_config
-from tests.test_experiments import toy_segments
+from tests.earlyturn.test_experiments import toy_segments
 
 PNG = b"\x89PNG\r\n\x1a\n"
 

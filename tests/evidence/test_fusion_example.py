@@ -6,7 +6,7 @@ import runpy
 import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_fuse_three_sources_example_writes_png(tmp_path, monkeypatch, capsys):

@@ -24,7 +24,7 @@ from context.task_progress import TaskProgress
 from evidence._recursion import fast_recursion
 from evidence.fusion import Fusion
 from evidence.sources import FunctionSource
-from test_fusion import NoFastRecursion  # the shared test double: the loop over time
+from tests.evidence.test_fusion import NoFastRecursion  # the shared test double: the loop over time
 
 F2 = ev.Frame(["operating", "requesting"])
 F3 = ev.Frame(["idle", "operating", "requesting"])

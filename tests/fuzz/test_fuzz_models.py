@@ -20,8 +20,8 @@ import pytest
 from hypothesis import given, strategies as st
 from typer.testing import CliRunner
 
-from tests.test_fuzz_inputs import FUZZ, Raw, files_under, run_fails
-from tests.test_fuzz_recordings import write_rec
+from tests.fuzz.test_fuzz_inputs import FUZZ, Raw, files_under, run_fails
+from tests.fuzz.test_fuzz_recordings import write_rec
 
 SENSORS = ("myo", "kinect")
 

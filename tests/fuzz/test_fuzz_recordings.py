@@ -23,7 +23,7 @@ from earlyturn.data.channels import STREAM_ORDER, STREAMS
 from earlyturn.data.recordings import (Events, Recording, read_events, read_recording,
                                        write_recording)
 from earlyturn.data.xdf import XDFStream, read_xdf, scan_xdf, write_xdf
-from tests.test_fuzz_inputs import FUZZ, Raw, files_under, run_fails
+from tests.fuzz.test_fuzz_inputs import FUZZ, Raw, files_under, run_fails
 
 DURATION = 4.0
 

@@ -19,7 +19,7 @@ FRAME = Frame(["operating", "requesting"])
 # Masses of one query computed in batches of other shapes (batch vs one by one, masked vs
 # removed frames, padded vs unpadded, streaming vs batch) are compared to 1e-14, not bit for bit:
 # the DTW distances themselves are bit-for-bit equal (numba, adds/abs/min only, in a fixed
-# order: see tests/test_dtw.py), but the mapping to a mass runs numpy's exp on arrays of
+# order: see tests/predictors/test_dtw.py), but the mapping to a mass runs numpy's exp on arrays of
 # other shapes and layouts, and numpy may pick its SIMD (AVX-512) or scalar loop by layout, so
 # the last bit can differ between machines. Masses lie in [0, 1]: 1e-14 is ~50 ulp of 1.
 MASS_ATOL = 1e-14

@@ -551,7 +551,7 @@ def test_benchmark_script_runs_quick(tmp_path):
     import sys
     from pathlib import Path
 
-    script = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_lstm.py"
+    script = Path(__file__).resolve().parents[2] / "benchmarks" / "bench_lstm.py"
     out = subprocess.run([sys.executable, str(script), "--quick"], capture_output=True, text=True,
                          check=True, timeout=300)
     assert "streaming step, 3 sensors" in out.stdout

@@ -11,7 +11,7 @@ import pytest
 
 from predictors.evaluation import NearestCentroid, cross_validate
 from predictors.parallel import run_folds
-from test_evaluation import synthetic
+from tests.predictors.test_evaluation import synthetic
 
 distributed = pytest.importorskip("distributed")
 
