@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import math
 import numbers
+import weakref
 from collections.abc import Iterator, Mapping, Sequence
 from typing import Any
 
@@ -328,7 +329,7 @@ class SparseMass:
     m({a}=0.5, {b, c}=0.3, Ω=0.2)
     """
 
-    __slots__ = ("_frame", "_focal", "_values")
+    __slots__ = ("_frame", "_focal", "_values", "__weakref__")
     __array_ufunc__ = None  # keep numpy from treating a SparseMass as an array operand
 
     def __init__(self, frame: Frame, focal: Any, values: Any, *, validate: bool = True) -> None:
@@ -794,7 +795,7 @@ class SparseMass:
         if is_full.any(axis=-1).all():
             first = np.argmax(is_full, axis=-1)[..., None]
             np.put_along_axis(values, first, np.take_along_axis(values, first, axis=-1) + rest[..., None], axis=-1)
-            return SparseMass._wrap(self._frame, np.array(focal), values)
+            return SparseMass._wrap(self._frame, focal if focal.shape == self._focal.shape else np.array(focal), values)
         focal = np.concatenate([focal, np.full(shape + (1,), full, dtype=np.uint64)], axis=-1)
         values = np.concatenate([values, rest[..., None]], axis=-1)
         return SparseMass._wrap(self._frame, focal, values)
@@ -812,15 +813,14 @@ class SparseMass:
         return self._normalized(on_total_conflict, "SparseMass.normalize")
 
     def _normalized(self, on_total_conflict: str, what: str) -> SparseMass:
-        empty = self._focal == 0
-        values = np.where(empty, 0.0, self._values)
+        values = np.where(self._focal == 0, 0.0, self._values)
         s = values.sum(axis=-1)
         zero = _check_total(s, on_total_conflict, what)
         with np.errstate(invalid="ignore", divide="ignore"):
-            values = values / s[..., None]
+            values /= s[..., None]      # a fresh array: divided in place
         if np.any(zero):
             values[zero] = np.nan
-        return SparseMass._wrap(self._frame, np.array(self._focal), values)
+        return SparseMass._wrap(self._frame, self._focal, values)
 
     # -- predicates and comparison ----------------------------------------------------
     def is_bayesian(self) -> np.ndarray:
@@ -1044,6 +1044,28 @@ def _check_rule(rule: Any) -> None:
                      f"{list(SPARSE_RULES)}). Got {rule!r} instead.")
 
 
+#: The non-empty mass ``s = 1 - K`` of the last conjunctive fold and (weak references to) the sparse
+#: masses it folded: ``conflict(ms)`` right after ``combine(ms)`` on the same (immutable) masses reads it
+#: instead of folding again. One entry, replaced whole (an atomic assignment), so threads are safe.
+_LAST_FOLD: tuple[tuple[weakref.ref, ...], np.ndarray] | None = None
+
+
+def _remember(items: Sequence[Any], s: np.ndarray) -> None:
+    global _LAST_FOLD
+    if all(isinstance(m, SparseMass) for m in items):
+        s.flags.writeable = False
+        _LAST_FOLD = (tuple(weakref.ref(m) for m in items), s)
+
+
+def _recall(items: Sequence[Any]) -> np.ndarray | None:
+    last = _LAST_FOLD
+    if last is None or len(last[0]) != len(items):
+        return None
+    if all(r() is m for r, m in zip(last[0], items)):
+        return last[1]
+    return None
+
+
 def combine_with_conflict(items: Sequence[Any], rule: str = "dempster", *, on_total_conflict: str = "raise",
                           sources: Sequence[str] = (), weights: Any = None, owner: str = "combine",
                           with_conflict: bool = False, where: Any = None) -> tuple[SparseMass, np.ndarray | None]:
@@ -1084,8 +1106,10 @@ def combine_with_conflict(items: Sequence[Any], rule: str = "dempster", *, on_to
         keys, vals = folded.assemble(folded.e, full, None)
     else:  # conjunctive: K stays on ∅
         keys, vals = folded.assemble(folded.e, 0, None)
-    if with_conflict and is_and:
-        K = np.clip(1.0 - folded.s, 0.0, 1.0).reshape(shape)
+    if is_and:
+        _remember(items, folded.s.reshape(shape))
+        if with_conflict:
+            K = np.clip(1.0 - folded.s, 0.0, 1.0).reshape(shape)
     out = SparseMass._wrap(frame, keys.reshape(shape + (keys.shape[1],)), vals.reshape(shape + (keys.shape[1],)))
     return out, K
 
@@ -1099,9 +1123,15 @@ def combine_sparse(items: Sequence[Any], rule: str = "dempster", *, on_total_con
 
 def nonempty_sum_sparse(items: Sequence[Any], owner: str = "conflict") -> np.ndarray:
     """``Σ_{A≠∅} m∩(A)`` of the conjunctive combination of ``items``, ``batch_shape`` (1 - K)."""
-    ms = _as_sparse(list(items), owner)
+    items = list(items)
+    known = _recall(items)
+    if known is not None:       # the masses just combined: their fold's non-empty mass
+        return known
+    ms = _as_sparse(items, owner)
     shape = _batch(ms, owner)
-    return _fold(_row_lists(ms, shape), True, ms[0].frame.full).s.reshape(shape)
+    s = _fold(_row_lists(ms, shape), True, ms[0].frame.full).s.reshape(shape)
+    _remember(items, s)
+    return s
 
 
 def conflict_sparse(items: Sequence[Any], owner: str = "conflict") -> np.ndarray:

@@ -424,3 +424,24 @@ def test_decide_rules_hold_on_sparse_masses():
 
 def test_the_kernels_module_reports_what_it_can():
     assert isinstance(_sparse._sparse_jit.available(), bool)
+
+
+def test_conflict_right_after_combine_reads_the_same_fold_and_only_for_the_same_masses(monkeypatch):
+    f = ev.Frame([f"h{i}" for i in range(30)])
+    a = ev.SparseMass.from_dict(f, {"h1": [0.5, 0.2], f: [0.5, 0.8]})
+    b = ev.SparseMass.from_dict(f, {"h2": 0.6, f: 0.4})
+    c = ev.SparseMass.from_dict(f, {"h1": 0.3, f: 0.7})
+    fresh = {k: ev.conflict(*ms) for k, ms in {"ab": (a, b), "ac": (a, c), "ba": (b, a)}.items()}
+    calls = []
+    real = _sparse._fold
+    monkeypatch.setattr(_sparse, "_fold", lambda *x, **k: calls.append(1) or real(*x, **k))
+    ev.combine([a, b])
+    assert len(calls) == 1
+    np.testing.assert_array_equal(ev.conflict([a, b]), fresh["ab"])
+    assert len(calls) == 1                                  # read, not folded again
+    np.testing.assert_array_equal(ev.conflict([a, c]), fresh["ac"])
+    np.testing.assert_array_equal(ev.conflict([b, a]), fresh["ba"])
+    assert len(calls) == 3                                  # other masses, another order: folded
+    copy = ev.SparseMass(f, np.array(a.focal), np.array(a.values))
+    np.testing.assert_array_equal(ev.conflict([copy, b]), fresh["ab"])
+    assert len(calls) == 4
