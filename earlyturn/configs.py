@@ -194,7 +194,9 @@ class StackSettings:
     length) and ``previous`` (the recursion). With ``lost_sensor_copies``
     (and two or more sensors) the calibration also sees a copy of every
     validation segment with one sensor, drawn at random, lost throughout, so
-    that the discounts hold when a source falls silent.
+    that the discounts hold when a source falls silent (off by default until
+    it is measured on the default room: on the 30-subject stand-in it gained
+    0.017 and 0.037 under the two lost sensors and cost 0.003 on clean data).
     """
 
     candidates: tuple[str, ...] = CANDIDATES
@@ -202,7 +204,7 @@ class StackSettings:
     per_class: bool = True
     time_dependent: bool = True
     penalty: float = 1e-4
-    lost_sensor_copies: bool = True
+    lost_sensor_copies: bool = False
 
 
 @dataclass(frozen=True)

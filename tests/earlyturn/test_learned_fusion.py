@@ -106,7 +106,8 @@ def test_validation_subjects_are_training_subjects_and_leave_some(split):
         m.ensure_stack()
 
 
-def test_the_test_subject_never_reaches_the_fit(split, monkeypatch):
+@pytest.mark.parametrize("lost_copies", [False, True])
+def test_the_test_subject_never_reaches_the_fit(split, monkeypatch, lost_copies):
     """Fitting records every subject the sources and the calibrator see: never the test one."""
     seg, train, test = split
     seen = []
@@ -134,7 +135,9 @@ def test_the_test_subject_never_reaches_the_fit(split, monkeypatch):
         return out
 
     monkeypatch.setattr(health.SensorHealth, "fit", spy_health)
-    model = X.make_model(tiny("fusion")).fit(train)
+    cfg = tiny("fusion")
+    cfg = replace(cfg, stack=replace(cfg.stack, lost_sensor_copies=lost_copies))
+    model = X.make_model(cfg).fit(train)
     n_values = []
 
     def spy_cal(self, values, y, lengths, at):
@@ -154,7 +157,7 @@ def test_the_test_subject_never_reaches_the_fit(split, monkeypatch):
     # that choose the output discount see the two halves of them
     # (twice over: each also with one sensor lost throughout, stack.lost_sensor_copies)
     n_val = int(np.isin(train.subject, model.val_subjects_).sum())
-    copies = 2 if len(model.sensors_) > 1 else 1
+    copies = 2 if model.config.stack.lost_sensor_copies and len(model.sensors_) > 1 else 1
     assert n_values[0] == copies * n_val
     assert len(n_values) == 3 and sum(n_values[1:]) == copies * n_val and min(n_values[1:]) > 0
 
