@@ -665,8 +665,12 @@ class SparseMass:
     # -- set functions -------------------------------------------------------------
     def mass(self, subset: SubsetLike) -> np.ndarray:
         """``m(A)`` of one subset, ``batch_shape`` (the dense equivalent is ``m.values[..., frame.mask(A)]``)."""
-        a = np.uint64(self._frame.mask(subset))
-        return np.where(self._focal == a, self._values, 0.0).sum(axis=-1)
+        a = self._frame.mask(subset)
+        if self.ndim:
+            done = _sparse_jit.mass_of(*self._rows(), a)    # one pass instead of three (large batches)
+            if done is not None:
+                return done.reshape(self.batch_shape)
+        return np.where(self._focal == np.uint64(a), self._values, 0.0).sum(axis=-1)
 
     def _dense_function(self, kind: str) -> np.ndarray:
         dense = self.to_dense()
@@ -813,11 +817,16 @@ class SparseMass:
         return self._normalized(on_total_conflict, "SparseMass.normalize")
 
     def _normalized(self, on_total_conflict: str, what: str) -> SparseMass:
-        values = np.where(self._focal == 0, 0.0, self._values)
-        s = values.sum(axis=-1)
-        zero = _check_total(s, on_total_conflict, what)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            values /= s[..., None]      # a fresh array: divided in place
+        done = _sparse_jit.normalize(*self._rows()) if self.ndim else None
+        if done is not None:                    # one pass instead of three (large batches)
+            values, s = done[0].reshape(self._values.shape), done[1].reshape(self.batch_shape)
+            zero = _check_total(s, on_total_conflict, what)
+        else:
+            values = np.where(self._focal == 0, 0.0, self._values)
+            s = values.sum(axis=-1)
+            zero = _check_total(s, on_total_conflict, what)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                values /= s[..., None]      # a fresh array: divided in place
         if np.any(zero):
             values[zero] = np.nan
         return SparseMass._wrap(self._frame, self._focal, values)

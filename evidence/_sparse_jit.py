@@ -46,13 +46,18 @@ import numpy as np
 
 from evidence import _jit
 
-__all__ = ["fold", "pad", "available"]
+__all__ = ["fold", "pad", "normalize", "mass_of", "available"]
 
 #: Fibonacci hashing: the top bits of ``key * 2**64 / φ`` spread bitmasks with few bits set.
 _GOLD = np.uint64(0x9E3779B97F4A7C15)
 
 _kernels: dict[str, Any] | None = None
 _LOAD_LOCK = threading.Lock()
+
+#: The CSR buffers of a thread's last fold, kept (up to :data:`CSR_KEEP` bytes each) for its next one.
+#: A fold's CSR lives only until its caller has padded it into the result, within the same call.
+_CSR = threading.local()
+CSR_KEEP = 64 << 20
 
 
 # ---------------------------------------------------------------------------
@@ -279,6 +284,34 @@ def _pad(off, k, v, extra, target, div, out_k, out_v):  # pragma: no cover - com
             out_v[r, i] = 0.0
 
 
+def _normalize(focal, vals, out, sums):  # pragma: no cover - compiled
+    """Dempster normalisation of ``(rows, F)`` slots in one pass: ``out = vals / s`` off ∅, 0 on ∅.
+
+    ``sums[r]`` is the row's non-empty mass ``s``; a row with ``s <= 0`` is left
+    to the caller (its ``out`` is 0 there).
+    """
+    zero = np.uint64(0)
+    for r in range(focal.shape[0]):
+        s = 0.0
+        for j in range(focal.shape[1]):
+            if focal[r, j] != zero:
+                s += vals[r, j]
+        sums[r] = s
+        d = s if s > 0.0 else 1.0
+        for j in range(focal.shape[1]):
+            out[r, j] = vals[r, j] / d if focal[r, j] != zero else 0.0
+
+
+def _mass_of(focal, vals, a, out):  # pragma: no cover - compiled
+    """``out[r] = Σ_j vals[r, j] [focal[r, j] = a]`` over ``(rows, F)`` slots."""
+    for r in range(focal.shape[0]):
+        s = 0.0
+        for j in range(focal.shape[1]):
+            if focal[r, j] == a:
+                s += vals[r, j]
+        out[r] = s
+
+
 # ---------------------------------------------------------------------------
 # loading and the Python-facing calls
 # ---------------------------------------------------------------------------
@@ -307,7 +340,7 @@ def _load_once() -> dict[str, Any] | None:
             _trailing_zeros = _jit.compile_kernel(_trailing_zeros_py)[0]
         # the helpers first: the kernels that call them compile against these globals
         _step = _jit.compile_kernel(_step_py)[0]
-        _kernels = {"fold": _jit.compile_kernel(_fold)[0], "pad": _jit.compile_kernel(_pad)[0]}
+        _kernels = {f.__name__[1:]: _jit.compile_kernel(f)[0] for f in (_fold, _pad, _normalize, _mass_of)}
     return _kernels
 
 
@@ -332,6 +365,8 @@ def fold(keys: Sequence[np.ndarray], vals: Sequence[np.ndarray]
     row's masses and the product of the sources' row totals; the mass on ∅
     is ``totals - sums``, left to the caller. (The disjunctive rule is this
     fold on the complements: ``A ∪ B`` is the complement of ``Ā ∩ B̄``.)
+    ``k`` and ``v`` are views of this thread's reused buffers: valid until
+    its next fold, so the caller copies them out (:func:`pad`) first.
     """
     kern = _load()
     if kern is None:
@@ -343,7 +378,12 @@ def fold(keys: Sequence[np.ndarray], vals: Sequence[np.ndarray]
     sums = np.empty(rows)
     totals = np.empty(rows)
     guess = max(64, rows * sum(a.shape[1] for a in kt))
-    out_k, out_v = kern["fold"](kt, vt, off, np.empty(guess, np.uint64), np.empty(guess), sums, totals)
+    buf_k, buf_v = getattr(_CSR, "bufs", (None, None))
+    if buf_k is None or buf_k.size < guess:
+        buf_k, buf_v = np.empty(guess, np.uint64), np.empty(guess)
+    out_k, out_v = kern["fold"](kt, vt, off, buf_k, buf_v, sums, totals)
+    if out_k.nbytes <= CSR_KEEP:     # reused by the next fold of this thread: no fresh pages to fault in
+        _CSR.bufs = (out_k, out_v)
     return off, out_k[:off[-1]], out_v[:off[-1]], sums, totals
 
 
@@ -359,3 +399,32 @@ def pad(off: np.ndarray, k: np.ndarray, v: np.ndarray, extra: np.ndarray, target
     kk["pad"](off, k, v, np.ascontiguousarray(extra, dtype=np.float64), np.uint64(target),
               np.ascontiguousarray(div, dtype=np.float64), out_k, out_v)
     return out_k, out_v
+
+
+#: Fewest slots (rows x F) for which the one-pass kernels below beat numpy's few calls.
+MIN_SLOTS = 4096
+
+
+def normalize(focal: np.ndarray, vals: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(values / s with ∅ at 0, s)`` of ``(rows, F)`` slots in one pass; None without numba or for small inputs."""
+    if vals.size < MIN_SLOTS:
+        return None
+    kern = _load()
+    if kern is None:
+        return None
+    out = np.empty(vals.shape)
+    sums = np.empty(vals.shape[0])
+    kern["normalize"](_read_only(focal, np.uint64), _read_only(vals, np.float64), out, sums)
+    return out, sums
+
+
+def mass_of(focal: np.ndarray, vals: np.ndarray, a: int) -> np.ndarray | None:
+    """``m(A)`` per row of ``(rows, F)`` slots in one pass; None without numba or for small inputs."""
+    if vals.size < MIN_SLOTS:
+        return None
+    kern = _load()
+    if kern is None:
+        return None
+    out = np.empty(vals.shape[0])
+    kern["mass_of"](_read_only(focal, np.uint64), _read_only(vals, np.float64), np.uint64(a), out)
+    return out

@@ -197,10 +197,18 @@ def test_the_compiled_and_the_numpy_routes_agree_on_large_frames(monkeypatch):
         monkeypatch.setattr(_jit, "ENABLED", jit and _jit.ENABLED)
         out[jit] = {r: ev.combine(ms, rule=r) for r in ("dempster", "conjunctive", "disjunctive", "yager")}
         out[jit]["K"] = ev.conflict(ms)
+        conj = out[jit]["conjunctive"]
+        out[jit]["normalized"] = conj.normalize()         # one-pass kernels on large batches
+        out[jit]["empty"] = conj.mass(())
     for r in ("dempster", "conjunctive", "disjunctive", "yager"):
         assert out[True][r].allclose(out[False][r], rtol=1e-11, atol=1e-14), r
         assert out[True][r].batch_shape == (T,)
     np.testing.assert_allclose(out[True]["K"], out[False]["K"], rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(out[True]["empty"], out[True]["K"], rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(out[False]["empty"], out[False]["K"], rtol=1e-12, atol=1e-14)
+    assert out[True]["normalized"].allclose(out[True]["dempster"], rtol=1e-12, atol=1e-15)
+    assert out[False]["normalized"].allclose(out[True]["normalized"], rtol=1e-11, atol=1e-14)
+    assert out[True]["conjunctive"].values.size >= _sparse._sparse_jit.MIN_SLOTS   # the kernels' size
     assert out[True]["dempster"].compact().slots == out[False]["dempster"].compact().slots
 
 
