@@ -26,6 +26,10 @@ from typing import IO, Any
 
 __all__ = ["atomic_write", "atomic_write_text"]
 
+# the process's umask, read once (os.umask can only be read by setting it)
+_UMASK = os.umask(0o022)
+os.umask(_UMASK)
+
 
 def atomic_write(path: str | os.PathLike[str], write: Callable[[IO[bytes]], Any], *,
                  fsync: bool = False, parents: bool = False) -> Path:
@@ -55,7 +59,9 @@ def atomic_write(path: str | os.PathLike[str], write: Callable[[IO[bytes]], Any]
     On any exception (including KeyboardInterrupt) the temporary file is
     removed and ``path`` is left as it was. The temporary file is
     ``.NAME.*.tmp`` in the target's directory, so the rename never crosses a
-    file system.
+    file system. The file gets the permissions ``open(path, "w")`` would give
+    it: those of the file it replaces, else ``0o666`` less the umask (not the
+    owner-only ``0o600`` of a temporary file).
     """
     path = Path(path)
     if parents:
@@ -63,6 +69,11 @@ def atomic_write(path: str | os.PathLike[str], write: Callable[[IO[bytes]], Any]
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as f:
+            try:
+                mode = os.stat(path).st_mode & 0o7777
+            except FileNotFoundError:
+                mode = 0o666 & ~_UMASK
+            os.fchmod(f.fileno(), mode)
             write(f)
             if fsync:
                 f.flush()

@@ -60,3 +60,17 @@ def test_fsync_is_called_on_the_file_before_the_rename(tmp_path, monkeypatch):
     atomic_write(tmp_path / "s.npz", lambda f: f.write(b"x"), fsync=True)
     atomic_write(tmp_path / "t.npz", lambda f: f.write(b"x"))
     assert len(seen) == 1
+
+
+def test_files_get_the_permissions_open_would_give_not_the_temporary_files(tmp_path):
+    import stat
+
+    mask = os.umask(0o022)
+    os.umask(mask)
+    new = atomic_write_text(tmp_path / "new.json", "{}")
+    assert stat.S_IMODE(new.stat().st_mode) == 0o666 & ~mask  # not mkstemp's 0o600
+    old = tmp_path / "old.json"
+    old.write_text("x")
+    old.chmod(0o640)
+    atomic_write_text(old, "y")
+    assert stat.S_IMODE(old.stat().st_mode) == 0o640 and old.read_text() == "y"
