@@ -367,7 +367,9 @@ def _summarise(args, seconds, faults, injector, consumer, sampler, rc, text, cpu
                late_start, consumers_ok) -> dict:
     from earlyturn.data.channels import SENSORS
 
-    rows = np.asarray(consumer.rows, dtype=np.float64).reshape(len(consumer.rows), -1)
+    # no row at all (a session that delivered nothing) is a result to report, not a crash
+    rows = np.asarray(consumer.rows, dtype=np.float64).reshape(len(consumer.rows),
+                                                               max(1, len(consumer.labels)))
     col = {lab: i for i, lab in enumerate(consumer.labels)}
     idx = rows[:, col["frame"]].astype(np.int64) if len(rows) else np.zeros(0, np.int64)
     stamps = np.asarray(consumer.stamps)

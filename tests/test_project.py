@@ -56,7 +56,7 @@ def test_evidence_imports_only_its_allowed_packages():
     """
     import ast
     allowed = {"numpy", "scipy", "networkx", "evidence", "hypothesis"}  # hypothesis: evidence.testing
-    optional = {"numba": "_jit.py", "matplotlib": "fusion.py"}
+    optional = {"numba": ("_jit.py", "_sparse_jit.py"), "matplotlib": ("fusion.py",)}
     for path in sorted(ROOT.joinpath("evidence").rglob("*.py")):
         for node in ast.walk(ast.parse(path.read_text())):
             names = ([a.name for a in node.names] if isinstance(node, ast.Import)
@@ -65,7 +65,7 @@ def test_evidence_imports_only_its_allowed_packages():
                 top = name.split(".")[0]
                 if top in sys.stdlib_module_names or top in allowed:
                     continue
-                assert optional.get(top) == path.name, f"{path.relative_to(ROOT)} imports {name}"
+                assert path.name in optional.get(top, ()), f"{path.relative_to(ROOT)} imports {name}"
 
 
 def test_import_predictors_does_not_import_torch():
