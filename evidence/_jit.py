@@ -323,6 +323,21 @@ def _load_once() -> dict[str, Any] | None:
     return _kernels
 
 
+def trailing_zeros() -> Any:
+    """numba's ``trailing_zeros`` intrinsic (one ``tzcnt``) for the sparse kernels of :mod:`evidence._sparse_jit`.
+
+    None where numba is missing or switched off, or lacks it; numba is
+    imported here only, as everywhere in the core.
+    """
+    if _load() is None:
+        return None
+    try:
+        from numba.cpython.unsafe.numbers import trailing_zeros as tz
+    except ImportError:  # pragma: no cover - a numba without it
+        return None
+    return tz
+
+
 def available() -> bool:
     """Whether the compiled kernels are in use (numba importable and not switched off); loads them."""
     return _load() is not None

@@ -328,17 +328,11 @@ def _load() -> dict[str, Any] | None:
 def _load_once() -> dict[str, Any] | None:
     global _kernels, _trailing_zeros, _step
     if _kernels is None:
-        try:
-            import numba  # noqa: F401
-        except ImportError:
-            _jit.ENABLED = False
+        if _jit._load() is None:     # numba missing (or EVIDENCE_JIT=0): the numpy routes
             return None
-        try:   # the tzcnt intrinsic; a plain loop where this numba lacks it
-            from numba.cpython.unsafe.numbers import trailing_zeros
-            _trailing_zeros = trailing_zeros
-        except ImportError:  # pragma: no cover - older or newer numba
-            _trailing_zeros = _jit.compile_kernel(_trailing_zeros_py)[0]
-        # the helpers first: the kernels that call them compile against these globals
+        tz = _jit.trailing_zeros()   # the tzcnt intrinsic; a plain loop where this numba lacks it
+        _trailing_zeros = tz if tz is not None else _jit.compile_kernel(_trailing_zeros_py)[0]
+        # the helper first: the kernel that calls it compiles against this global
         _step = _jit.compile_kernel(_step_py)[0]
         _kernels = {f.__name__[1:]: _jit.compile_kernel(f)[0] for f in (_fold, _pad, _normalize, _mass_of)}
     return _kernels
