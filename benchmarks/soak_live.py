@@ -295,7 +295,9 @@ def run(args: argparse.Namespace) -> dict:
             proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
                                     cwd=Path(__file__).resolve().parents[1])
             try:
-                consumer = Consumer(pylsl, out_name, stop, args.lead)
+                # the live command may start after frame 0 on a loaded machine: the consumer
+                # waits for its outlet past the lead (and then misses the first frames)
+                consumer = Consumer(pylsl, out_name, stop, args.lead + 60.0)
                 consumer.start()
                 consumer.ready.wait(args.lead + 10.0)
                 ok = sim.wait_for_consumers(max(0.0, sim.session_start - pylsl.local_clock()))
