@@ -43,6 +43,28 @@ def test_evidence_benchmark_runs_quick(tmp_path):
     assert "numpy routes (EVIDENCE_JIT=0)" in text
 
 
+@pytest.mark.parametrize("jit", ["1", "0"])
+def test_sparse_benchmark_runs_quick_and_writes_its_results(tmp_path, jit):
+    """bench_sparse.py --quick: every contender, the ratios, the agreement checks, the Markdown and the JSON."""
+    import json
+
+    out = tmp_path / "sparse.md"
+    text = _run("bench_sparse.py", "--quick", "--out", str(out), env_extra={"EVIDENCE_JIT": jit})
+    for row in ("earlyturn one fold", "earlyturn two calls", "earlyturn Fusion.run", "numpy route",
+                "validation included", "per-mass loop", "fastest per-mass loop", "agreement: dense Mass vs SparseMass",
+                "n = 64"):
+        assert row in text, row
+    assert "nan" not in text
+    r = json.loads(out.with_suffix(".json").read_text())
+    assert r["compiled_kernels"] is (jit == "1")
+    assert r["machine"]["logical_cpus"] and r["frames"] == 400
+    dense = next(x for x in r["ratios"] if x["workload"].startswith("dense Mass vs SparseMass"))
+    assert dense["met"] is True and dense["value"] <= 1e-12
+    assert all(v < 1e-10 for v in r["agreement"].values())
+    md = out.read_text()
+    assert md.startswith("# Sparse core benchmark") and "| fastest per-mass loop" in md and "Machine:" in md
+
+
 def _soak_module():
     spec = importlib.util.spec_from_file_location("soak_live", BENCH / "soak_live.py")
     mod = importlib.util.module_from_spec(spec)
