@@ -856,10 +856,10 @@ class SparseMass:
         except ValueError:
             return False
         rows = math.prod(shape)
-        fa = np.broadcast_to(self._focal, shape + (self.slots,)).reshape(rows, -1)
-        va = np.broadcast_to(self._values, shape + (self.slots,)).reshape(rows, -1)
-        fb = np.broadcast_to(other._focal, shape + (other.slots,)).reshape(rows, -1)
-        vb = np.broadcast_to(other._values, shape + (other.slots,)).reshape(rows, -1)
+        fa = np.broadcast_to(self._focal, shape + (self.slots,)).reshape(rows, self.slots)
+        va = np.broadcast_to(self._values, shape + (self.slots,)).reshape(rows, self.slots)
+        fb = np.broadcast_to(other._focal, shape + (other.slots,)).reshape(rows, other.slots)
+        vb = np.broadcast_to(other._values, shape + (other.slots,)).reshape(rows, other.slots)
         keys = np.concatenate([fa, fb], axis=1)
         _, (a, b) = _merge_rows(keys, np.concatenate([va, np.zeros_like(vb)], axis=1),
                                 np.concatenate([np.zeros_like(va), vb], axis=1))
@@ -922,8 +922,8 @@ def _pairwise_numpy(k1: np.ndarray, v1: np.ndarray, k2: np.ndarray, v2: np.ndarr
     f2 = k2.shape[1]
     chunk = max(1, CHUNK_PAIRS // max(1, f1 * f2))
     if rows <= chunk:
-        t = (k1[:, :, None] & k2[:, None, :]).reshape(rows, -1)
-        p = (v1[:, :, None] * v2[:, None, :]).reshape(rows, -1)
+        t = (k1[:, :, None] & k2[:, None, :]).reshape(rows, f1 * f2)
+        p = (v1[:, :, None] * v2[:, None, :]).reshape(rows, f1 * f2)
         k, (v,) = _merge_rows(t, p)
         return k, v
     parts = [_pairwise_numpy(k1[i:i + chunk], v1[i:i + chunk], k2[i:i + chunk], v2[i:i + chunk])

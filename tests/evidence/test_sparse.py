@@ -453,3 +453,15 @@ def test_conflict_right_after_combine_reads_the_same_fold_and_only_for_the_same_
     copy = ev.SparseMass(f, np.array(a.focal), np.array(a.values))
     np.testing.assert_array_equal(ev.conflict([copy, b]), fresh["ab"])
     assert len(calls) == 4
+
+
+@pytest.mark.parametrize("shape", [(0,), (2, 0)])
+def test_empty_batches_go_through_every_operation(route, shape):
+    f = ev.Frame(["a", "b", "c"])
+    e = ev.SparseMass(f, np.zeros(shape + (2,), np.uint64), np.zeros(shape + (2,)))
+    for rule in RULES:
+        assert ev.combine([e, e], rule=rule).batch_shape == shape, rule
+    assert ev.conflict([e, e]).shape == shape and e.pignistic().shape == shape + (3,)
+    assert e.normalize().batch_shape == e.compact().batch_shape == e.discount(0.5).batch_shape == shape
+    assert e.to_dense().batch_shape == shape and ev.decide(e).shape == shape and e.allclose(e)
+    assert ev.SparseMass.from_dense(ev.Mass.vacuous(f, shape)).batch_shape == shape
