@@ -416,10 +416,36 @@ def test_deprecated_short_names_warn_and_agree():
 @settings(max_examples=30, deadline=None)
 @given(evs.sparse_masses(SMALL, SHAPES, normalized=False))
 def test_decide_on_sparse_equals_decide_on_dense(sm):
+    """The same decisions, except at ties within round-off (the two sum the scores in another order)."""
     dense = sm.to_dense()
+    n = len(sm.frame)
+    card = np.maximum(np.array([bin(a).count("1") for a in range(sm.frame.size)]), 1)
+    scores = {"pignistic": ev.decision.singleton_plausibility(ev.Mass(sm.frame, dense.values / card
+                                                                      * (np.arange(sm.frame.size) > 0),
+                                                                      validate=False)),
+              "belief": ev.decision.singleton_belief(dense), "plausibility": ev.decision.singleton_plausibility(dense)}
+    bel, pl = ev.decision.singleton_belief(dense), ev.decision.singleton_plausibility(dense)
+    interval_clear = np.abs(bel.max(axis=-1, keepdims=True) - pl) > 1e-12
     for method in ("pignistic", "belief", "plausibility", "interval"):
-        np.testing.assert_array_equal(ev.decide(sm, method), ev.decide(dense, method))
-    np.testing.assert_array_equal(ev.decision.interval_dominance(sm), ev.decision.interval_dominance(dense))
+        got, want = ev.decide(sm, method), ev.decide(dense, method)
+        if method == "interval":
+            clear = interval_clear.all(axis=-1)
+        elif n > 1:
+            top2 = np.sort(scores[method], axis=-1)[..., -2:]
+            clear = top2[..., 1] - top2[..., 0] > 1e-12
+        else:
+            clear = np.ones(got.shape, bool)
+        np.testing.assert_array_equal(got[clear], want[clear])
+    np.testing.assert_array_equal(ev.decision.interval_dominance(sm)[interval_clear],
+                                  ev.decision.interval_dominance(dense)[interval_clear])
+
+
+def test_exact_ties_on_sparse_masses_go_to_the_first_hypothesis():
+    f = ev.Frame(["a", "b", "c"])
+    uniform = ev.SparseMass.bayesian(f, [1 / 4, 1 / 4, 1 / 2]).discount(1.0)
+    assert ev.decide(ev.SparseMass.bayesian(f, [0.5, 0.5, 0.0])).item() == 0
+    assert ev.decide(ev.SparseMass.from_dict(f, {("a", "b"): 0.5, "c": 0.25, "b": 0.25}), "belief").item() == 1
+    assert ev.decide(uniform).item() == 2
 
 
 def test_decide_rules_hold_on_sparse_masses():
