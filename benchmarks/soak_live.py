@@ -4,7 +4,7 @@ The real command, ``earlyturn live`` (``python -m earlyturn live``, the CLI as a
 user runs it, in its own process), fuses the eight streams of a simulated
 recording that this process plays out in real time with
 :class:`earlyturn.live.StreamSim` (looped: timestamps go on increasing), as
-``bench_live.py`` and ``tests/test_live.py`` do. On a seeded schedule the
+``bench_live.py`` and ``tests/earlyturn/test_live.py`` do. On a seeded schedule the
 simulator injects, one at a time, on one sensor (all of its streams):
 
 ``stall``

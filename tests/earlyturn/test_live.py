@@ -11,7 +11,8 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-os.environ["LSLAPICFG"] = str(Path(__file__).with_name("lsl_api.cfg"))
+# tests/lsl_api.cfg, found from this file so that the test runs from any working directory
+os.environ["LSLAPICFG"] = str(Path(__file__).resolve().parents[1] / "lsl_api.cfg")
 
 import threading  # noqa: E402
 import time  # noqa: E402

@@ -41,7 +41,7 @@ def _reference(ts: np.ndarray, vals: np.ndarray, kinds: tuple[str, ...], start: 
             elif rule == "max":
                 r = np.full(k, -np.inf)
                 np.maximum.at(r, fr, x)
-            else:  # "last" is the hold rule, checked by tests/test_data_align.py
+            else:  # "last" is the hold rule, checked by tests/earlyturn/data/test_align.py
                 continue
             out[:, j] = np.where(count > 0, r, np.nan)
     return out
