@@ -51,6 +51,8 @@ from typing import Any
 
 import numpy as np
 
+from evidence.files import atomic_write_text
+
 from earlyturn.errors import EarlyturnError
 
 __all__ = ["validation_subjects", "LearnedFusion", "source_names", "StackError"]
@@ -382,7 +384,7 @@ class LearnedFusion:
     # -- files ----------------------------------------------------------------------------
     def save(self, directory: str | Path) -> None:
         """``calibrator.json`` and one folder per cheap source (no pickle)."""
-        from earlyturn.models import _atomic_write, _jsonable
+        from earlyturn.models import _jsonable
 
         d = Path(directory)
         d.mkdir(parents=True, exist_ok=True)
@@ -390,7 +392,7 @@ class LearnedFusion:
             src.save(d / name.replace(":", "__"))
         if self.health_ is not None:
             self.health_.save(d / "health.json")
-        _atomic_write(d / "calibrator.json", json.dumps(
+        atomic_write_text(d / "calibrator.json", json.dumps(
             {"names": self.names, "recursion": self.recursion,
              "expected_length": self.expected_length_,
              "output_reliability": self.output_reliability_,

@@ -188,7 +188,8 @@ def test_replay_csv_writer(tmp_path, disk_full):
 
 
 def test_the_models_old_writer_name_is_the_one_writer():
-    from earlyturn.models import _atomic_write  # earlyturn.stack imports this name
+    # earlyturn.experiments re-exports this name (earlyturn.stack uses evidence.files directly)
+    from earlyturn.models import _atomic_write
 
     assert _atomic_write is evidence.files.atomic_write_text
 
