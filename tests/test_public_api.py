@@ -129,3 +129,33 @@ def test_packages_ship_a_py_typed_marker(package):
 def test_public_names_of_the_plugin_contract_are_the_ones_the_docs_use():
     page = (ROOT / "docs" / "sources.md").read_text(encoding="utf-8")
     assert not re.findall(r"from evidence\._\w+ import|from evidence import _", page)
+
+
+def _api_table() -> dict[str, str]:
+    """The rows of the table of every exported name in docs/evidence.md: name -> its description."""
+    page = (ROOT / "docs" / "evidence.md").read_text(encoding="utf-8")
+    section = page[page.index("## The public API"):]
+    section = section[:section.index("\n## ", 1)]
+    rows = re.findall(r"^\| `(\w+)` \| (.*) \|$", section, flags=re.MULTILINE)
+    names = [name for name, _ in rows]
+    assert len(names) == len(set(names)), f"docs/evidence.md lists a name twice: {names}"
+    return dict(rows)
+
+
+def test_every_exported_name_of_evidence_is_documented_on_one_page():
+    table = _api_table()
+    exported = set(evidence.__all__)
+    assert not exported - table.keys(), (
+        f"docs/evidence.md, section 'The public API': no row for {sorted(exported - table.keys())}")
+    assert not table.keys() - exported, (
+        f"docs/evidence.md, section 'The public API': rows for names evidence does not export: "
+        f"{sorted(table.keys() - exported)}")
+    import importlib
+
+    for name in evidence.__all__:
+        value = getattr(evidence, name)
+        if not hasattr(value, "__path__") and type(value).__name__ != "module":
+            continue
+        module = importlib.import_module(f"evidence.{name}")
+        missing = [n for n in module.__all__ if not re.search(rf"`{n}`", table[name])]
+        assert not missing, f"docs/evidence.md: the row of evidence.{name} does not name {missing}"
