@@ -70,3 +70,110 @@ def test_evidence_imports_only_its_allowed_packages():
 
 def test_import_predictors_does_not_import_torch():
     assert "torch" not in _imported_after("import predictors")
+
+
+PACKAGES = ("evidence", "predictors", "context", "earlyturn")
+
+
+def test_architecture_page_names_every_module_where_it_is():
+    """docs/architecture.md names each module of the four packages by its path, and no path that is gone."""
+    page = (ROOT / "docs" / "architecture.md").read_text(encoding="utf-8")
+    named = set(re.findall(r"`((?:%s)/[\w/]*\.py)`" % "|".join(PACKAGES), page))
+    modules = {p.relative_to(ROOT).as_posix() for package in PACKAGES
+               for p in (ROOT / package).rglob("*.py") if "__pycache__" not in p.parts}
+    assert not modules - named, f"docs/architecture.md does not name {sorted(modules - named)}"
+    assert not named - modules, f"docs/architecture.md names modules that do not exist: {sorted(named - modules)}"
+
+
+def _import_graph(deferred: bool) -> dict[str, set[str]]:
+    """Module -> the modules of the four packages it imports (module level; with ``deferred``, in functions too).
+
+    Imports under ``if TYPE_CHECKING:`` never run and are left out; relative imports are resolved.
+    """
+    import ast
+
+    paths = {}
+    for package in PACKAGES:
+        for p in (ROOT / package).rglob("*.py"):
+            if "__pycache__" in p.parts:
+                continue
+            parts = list(p.relative_to(ROOT).with_suffix("").parts)
+            is_package = parts[-1] == "__init__"
+            if is_package:
+                parts.pop()
+            paths[".".join(parts)] = (p, is_package)
+
+    def resolve(name: str) -> str | None:
+        while name and name not in paths:
+            name = name.rpartition(".")[0]
+        return name or None
+
+    def imports(node: ast.AST, module: str, is_package: bool) -> list[str]:
+        found = []
+        for child in ast.iter_child_nodes(node):
+            if isinstance(child, ast.If) and "TYPE_CHECKING" in ast.unparse(child.test):
+                found += [n for c in child.orelse for n in imports(ast.Module([c], []), module, is_package)]
+                continue
+            if isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)) and not deferred:
+                continue
+            if isinstance(child, ast.Import):
+                found += [a.name for a in child.names]
+            elif isinstance(child, ast.ImportFrom):
+                base = child.module or ""
+                if child.level:
+                    here = module.split(".") if is_package else module.split(".")[:-1]
+                    here = here[:len(here) - child.level + 1]
+                    base = ".".join(here + ([base] if base else []))
+                found += [base] + [f"{base}.{a.name}" for a in child.names]
+            else:
+                found += imports(child, module, is_package)
+        return found
+
+    graph: dict[str, set[str]] = {}
+    for module, (path, is_package) in paths.items():
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        targets = {resolve(name) for name in imports(tree, module, is_package)}
+        graph[module] = {t for t in targets if t and t != module}
+    return graph
+
+
+def _circles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one module, each sorted."""
+    import networkx as nx
+
+    g = nx.DiGraph([(a, b) for a, targets in graph.items() for b in targets])
+    return sorted(sorted(c) for c in nx.strongly_connected_components(g) if len(c) > 1)
+
+
+def test_no_import_circle_at_import_time():
+    """What runs when a module is imported (module-level imports, not TYPE_CHECKING ones) is a DAG."""
+    assert _circles(_import_graph(deferred=False)) == []
+
+
+# Circles that close only through an import inside a function (deferred until the call); each is
+# known and has its reason. A new one fails: cut it, as earlyturn/data/cache.py cut
+# dataset -> simulator/segment -> dataset, or add it here with the reason it has to stay.
+KNOWN_DEFERRED_CIRCLES = [
+    # the core's two mass classes: SparseMass is built on Mass's checks (a module-level import), and
+    # Mass.to_sparse converts to it on call; _sparse's error for a rule it lacks names the dense
+    # rules (_rules.RULES), and _rules dispatches to _sparse
+    ["evidence._mass", "evidence._rules", "evidence._sparse"],
+    # earlyturn.models builds LearnedFusion (stack), and stack uses the models' feature helpers;
+    # to be cut by moving those helpers below both (issue 14)
+    ["earlyturn.models", "earlyturn.stack"],
+]
+
+
+def test_deferred_import_circles_are_the_known_ones():
+    circles = _circles(_import_graph(deferred=True))
+    assert circles == sorted(KNOWN_DEFERRED_CIRCLES), (
+        f"import circles through function-level imports: {circles}; known: {KNOWN_DEFERRED_CIRCLES}")
+
+
+def test_the_import_graph_sees_every_form():
+    graph = _import_graph(deferred=True)
+    assert "evidence._frame" in graph["evidence._mass"]                    # from evidence._frame import
+    assert "earlyturn.data._errors" in graph["earlyturn.data.dataset"]     # from ._errors import (relative)
+    assert "evidence.fusion" not in graph["evidence._trace"]               # under TYPE_CHECKING only
+    assert "earlyturn.stack" in graph["earlyturn.models"]                  # inside a function
+    assert "earlyturn.stack" not in _import_graph(deferred=False)["earlyturn.models"]
