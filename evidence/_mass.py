@@ -64,31 +64,191 @@ def validate_values(values: np.ndarray, frame: Frame, owner: str = "Mass",
     # Two reductions in the common case: the row sums (NaN/inf propagate into
     # them) and the minimum; the element-wise searches run only on failure.
     ones = np.ones(frame.size)
-    sums = values @ ones
+    return _check_rows(values, lambda v: v @ ones, lambda pos: f"subset {frame.format(pos[-1])}", owner, param)
+
+
+def _check_rows(values: np.ndarray, row_sums: Any, where: Any, owner: str, param: str,
+                axis_note: str = "") -> np.ndarray:
+    """The checks a dense and a sparse mass share: finite, >= 0 (rounding negatives set to 0), rows summing to 1.
+
+    ``row_sums(values)`` gives the sums over the last axis (NaN and inf propagate into them, so the
+    element-wise searches run only on failure); ``where(pos)`` names the entry at ``pos`` in a
+    message (its subset, its focal set); ``axis_note`` says what the last axis holds. ``values``
+    is a float64 array the caller owns (it may be modified) and is returned.
+    """
+    sums = row_sums(values)
     if not np.all(np.isfinite(sums)):
         finite = np.isfinite(values)
         if not finite.all():
             pos = _first_bad(~finite)
             raise InvalidMassError(
                 f"The {param!r} parameter of {owner} must be finite. Got {float(values[pos])!r} "
-                f"at index {pos} (subset {frame.format(pos[-1])}).")
+                f"at index {pos} ({where(pos)}).")
     if values.size and values.min() < 0:
         worst = values.min()
         if worst < -NEG_TOL:
             pos = _first_bad(values == worst)
             raise InvalidMassError(
                 f"The {param!r} parameter of {owner} must be non-negative. Got {float(worst)!r} "
-                f"at index {pos} (subset {frame.format(pos[-1])}).")
+                f"at index {pos} ({where(pos)}).")
         values[values < 0] = 0.0
-        sums = values @ ones
+        sums = row_sums(values)
     bad = np.abs(sums - 1.0) > SUM_TOL
-    if bad.any():
+    if np.any(bad):
         pos = _first_bad(np.atleast_1d(bad)) if sums.ndim else ()
         got = sums[pos] if sums.ndim else sums
         raise InvalidMassError(
-            f"The {param!r} parameter of {owner} must sum to 1 over the last axis (tolerance "
+            f"The {param!r} parameter of {owner} must sum to 1 over the last axis ({axis_note}tolerance "
             f"{SUM_TOL:g}). Got a sum of {float(got)!r} at batch position {_fmt_pos(pos)}.")
     return values
+
+
+def _mapping_items(frame: Frame, masses: Any, owner: str) -> tuple[list[int], list[np.ndarray], tuple[int, ...]]:
+    """``{subset: mass}`` as its bitmasks, its float64 arrays and the batch shape they broadcast to.
+
+    The checks ``Mass.from_dict`` and ``SparseMass.from_dict`` share: a mapping, no two keys for
+    one subset, numbers, at least one key, arrays of one batch shape.
+    """
+    if not isinstance(masses, Mapping):
+        raise TypeError(
+            f"The 'masses' parameter of {owner} must be a mapping {{subset: mass}}. "
+            f"Got {type(masses).__name__} instead.")
+    seen: dict[int, Any] = {}
+    arrays = []
+    for key, val in masses.items():
+        a = frame.mask(key)
+        if a in seen:
+            raise InvalidMassError(
+                f"{owner}: keys {seen[a]!r} and {key!r} both denote the subset {frame.format(a)}.")
+        seen[a] = key
+        try:
+            arrays.append(np.asarray(val, dtype=np.float64))
+        except (TypeError, ValueError) as exc:
+            raise InvalidMassError(
+                f"{owner}: the mass of {key!r} must be a number or an array of numbers. Got {val!r}: {exc}"
+            ) from None
+    if not seen:
+        raise InvalidMassError(f"{owner} needs at least one focal set. Got an empty mapping.")
+    try:
+        batch = np.broadcast_shapes(*(x.shape for x in arrays))
+    except ValueError:
+        raise InvalidMassError(
+            f"{owner}: the mass arrays must broadcast to one batch shape. Got shapes "
+            f"{[x.shape for x in arrays]}.") from None
+    return list(seen), arrays, batch
+
+
+def _float_copy(values: Any, param: str, owner: str) -> np.ndarray:
+    """``values`` as a fresh float64 array the caller owns; an error naming ``param`` if it is not numeric."""
+    try:
+        return np.array(values, dtype=np.float64, copy=True)
+    except (TypeError, ValueError) as exc:
+        raise InvalidMassError(
+            f"The {param!r} parameter of {owner} must be a numeric array. Got "
+            f"{type(values).__name__}: {exc}") from None
+
+
+def _singleton_probs(probs: Any, frame: Frame, owner: str, frame_label: str) -> np.ndarray:
+    """Probabilities on the singletons, ``batch_shape + (n,)`` in frame order, as a fresh float64 array."""
+    p = _float_copy(probs, "probs", owner)
+    n = len(frame)
+    if p.ndim == 0 or p.shape[-1] != n:
+        raise InvalidMassError(
+            f"The 'probs' parameter of {owner} must have shape batch_shape + ({n},) for "
+            f"{frame_label}. Got shape {p.shape} instead.")
+    return p
+
+
+def _reliability(reliability: Any, batch_shape: tuple[int, ...], owner: str) -> tuple[np.ndarray, tuple[int, ...]]:
+    """A discount's reliability in [0, 1] and the batch shape it broadcasts to against ``batch_shape``."""
+    r = _unit_interval(reliability, "reliability", owner)
+    try:
+        return r, np.broadcast_shapes(r.shape, batch_shape)
+    except ValueError:
+        raise ValueError(
+            f"The 'reliability' parameter of {owner} must broadcast against batch_shape "
+            f"{batch_shape}. Got shape {r.shape}.") from None
+
+
+class _Batched:
+    """What Mass and SparseMass share: immutability, a frame, and batch axes (those of ``_values`` but the last).
+
+    A class sets ``_KIND`` (its name in messages) and ``_LAST`` (what its last axis holds) and has
+    its ``__getitem__`` index the arrays it holds with :meth:`_index_batch`.
+    """
+
+    __slots__ = ()
+    _KIND = ""
+    _LAST = ""
+
+    def __setattr__(self, name: str, value: object) -> None:
+        raise AttributeError(f"{self._KIND} is immutable; cannot set {name!r} (operations return new masses)")
+
+    def __delattr__(self, name: str) -> None:
+        raise AttributeError(f"{self._KIND} is immutable; cannot delete {name!r}")
+
+    @property
+    def frame(self) -> Frame:
+        """The frame of discernment."""
+        return self._frame  # type: ignore[attr-defined]
+
+    @property
+    def batch_shape(self) -> tuple[int, ...]:
+        """The leading shape: one mass per batch position."""
+        return self._values.shape[:-1]  # type: ignore[attr-defined]
+
+    @property
+    def ndim(self) -> int:
+        """Number of batch dimensions (0 for a single mass)."""
+        return self._values.ndim - 1  # type: ignore[attr-defined]
+
+    def __len__(self) -> int:
+        if self.ndim == 0:
+            raise TypeError(f"len() of an unbatched {self._KIND} (batch_shape == ())")
+        return self._values.shape[0]  # type: ignore[attr-defined]
+
+    def __iter__(self) -> Iterator[Any]:
+        if self.ndim == 0:
+            raise TypeError(f"iteration over an unbatched {self._KIND} (batch_shape == ())")
+        for i in range(self._values.shape[0]):  # type: ignore[attr-defined]
+            yield self[i]  # type: ignore[index]
+
+    def _require_single(self, method: str) -> None:
+        if self.ndim:
+            raise ValueError(
+                f"{self._KIND}.{method} works on a single mass; this one has batch_shape {self.batch_shape}. "
+                f"Index it first, e.g. m[0].{method}().")
+
+    def _index_batch(self, index: Any, *arrays: np.ndarray) -> list[np.ndarray]:
+        """``arrays`` (each ``batch_shape + (k,)``) indexed on their batch axes only, as fresh copies."""
+        if self.ndim == 0:
+            raise IndexError(f"cannot index an unbatched {self._KIND} (batch_shape == ())")
+        if not isinstance(index, tuple):
+            index = (index,)
+        try:
+            out = [a[index + (slice(None),)] for a in arrays]
+        except IndexError as exc:
+            raise IndexError(
+                f"{self._KIND} batch index {index!r} does not fit batch_shape {self.batch_shape}: {exc}"
+            ) from None
+        if out[0].shape[-1] != arrays[0].shape[-1]:  # e.g. np.newaxis after the batch axes
+            raise IndexError(f"{self._KIND} batch index {index!r} must not touch the {self._LAST} axis")
+        return [np.array(a) for a in out]
+
+    def bel(self, subset: SubsetLike = None) -> np.ndarray:
+        """Deprecated alias of :meth:`belief` (warns, then calls it)."""
+        warn_renamed(f"{self._KIND}.bel()", f"{self._KIND}.belief()")
+        return self.belief(subset)  # type: ignore[attr-defined]
+
+    def pl(self, subset: SubsetLike = None) -> np.ndarray:
+        """Deprecated alias of :meth:`plausibility` (warns, then calls it)."""
+        warn_renamed(f"{self._KIND}.pl()", f"{self._KIND}.plausibility()")
+        return self.plausibility(subset)  # type: ignore[attr-defined]
+
+    def q(self, subset: SubsetLike = None) -> np.ndarray:
+        """Deprecated alias of :meth:`commonality` (warns, then calls it)."""
+        warn_renamed(f"{self._KIND}.q()", f"{self._KIND}.commonality()")
+        return self.commonality(subset)  # type: ignore[attr-defined]
 
 
 def _snap(m: np.ndarray, scale: np.ndarray | float, n: int, extra: int = 0,
@@ -166,7 +326,7 @@ def normalize_values(m: np.ndarray, on_total_conflict: str = "raise", what: str 
     return out
 
 
-class Mass:
+class Mass(_Batched):
     """A batch of mass functions (basic belief assignments) on one frame.
 
     Shapes, said once and kept everywhere: ``values.shape == batch_shape +
@@ -235,6 +395,8 @@ class Mass:
 
     # _cache holds transforms of the (immutable) values, computed on first use
     __slots__ = ("_frame", "_values", "_cache")
+    _KIND = "Mass"
+    _LAST = "subset"
     __array_ufunc__ = None  # keep numpy from treating a Mass as an array operand
 
     def __init__(self, frame: Frame, values: Any, *, validate: bool = True) -> None:
@@ -243,13 +405,7 @@ class Mass:
                 "The 'frame' parameter of Mass must be an evidence.Frame. "
                 f"Got {type(frame).__name__} {frame!r} instead.")
         if validate:
-            try:
-                arr = np.array(values, dtype=np.float64, copy=True)
-            except (TypeError, ValueError) as exc:
-                raise InvalidMassError(
-                    f"The 'values' parameter of Mass must be a numeric array. Got "
-                    f"{type(values).__name__}: {exc}") from None
-            arr = validate_values(arr, frame)
+            arr = validate_values(_float_copy(values, "values", "Mass"), frame)
         else:
             arr = np.asarray(values, dtype=np.float64).view()
             if arr.ndim == 0 or arr.shape[-1] != frame.size:   # O(1), so checked anyway
@@ -271,62 +427,19 @@ class Mass:
         object.__setattr__(self, "_cache", {})
         return self
 
-    def __setattr__(self, name: str, value: object) -> None:
-        raise AttributeError(f"Mass is immutable; cannot set {name!r} (operations return new masses)")
-
-    def __delattr__(self, name: str) -> None:
-        raise AttributeError(f"Mass is immutable; cannot delete {name!r}")
-
     def __reduce__(self) -> tuple[Any, ...]:
         return (_rebuild, (self._frame, np.asarray(self._values)))
 
     # -- basic properties ------------------------------------------------------
     @property
-    def frame(self) -> Frame:
-        """The frame of discernment."""
-        return self._frame
-
-    @property
     def values(self) -> np.ndarray:
         """The masses, ``batch_shape + (2**n,)``, read-only."""
         return self._values
 
-    @property
-    def batch_shape(self) -> tuple[int, ...]:
-        """The leading shape: one mass per batch position."""
-        return self._values.shape[:-1]
-
-    @property
-    def ndim(self) -> int:
-        """Number of batch dimensions (0 for a single mass)."""
-        return self._values.ndim - 1
-
-    def __len__(self) -> int:
-        if self.ndim == 0:
-            raise TypeError("len() of an unbatched Mass (batch_shape == ())")
-        return self._values.shape[0]
-
-    def __iter__(self) -> Iterator[Mass]:
-        if self.ndim == 0:
-            raise TypeError("iteration over an unbatched Mass (batch_shape == ())")
-        for i in range(self._values.shape[0]):
-            yield self[i]
-
     def __getitem__(self, index: Any) -> Mass:
         """Index the batch axes only; the subset axis is always kept."""
-        if self.ndim == 0:
-            raise IndexError("cannot index an unbatched Mass (batch_shape == ())")
-        if not isinstance(index, tuple):
-            index = (index,)
-        try:
-            values = self._values[index + (slice(None),)]
-        except IndexError as exc:
-            raise IndexError(
-                f"Mass batch index {index!r} does not fit batch_shape {self.batch_shape}: {exc}"
-            ) from None
-        if values.shape[-1] != self._frame.size:  # e.g. np.newaxis after the batch axes
-            raise IndexError(f"Mass batch index {index!r} must not touch the subset axis")
-        return Mass._wrap(self._frame, np.array(values))
+        (values,) = self._index_batch(index, self._values)
+        return Mass._wrap(self._frame, values)
 
     # -- display -----------------------------------------------------------------
     def _focal_order(self, masks: Iterable[int]) -> list[int]:
@@ -378,31 +491,10 @@ class Mass:
         """
         if not isinstance(frame, Frame):
             raise TypeError(f"The 'frame' parameter of Mass.from_dict must be a Frame. Got {frame!r}.")
-        if not isinstance(masses, Mapping):
-            raise TypeError(
-                f"The 'masses' parameter of Mass.from_dict must be a mapping {{subset: mass}}. "
-                f"Got {type(masses).__name__} instead.")
-        seen: dict[int, Any] = {}
-        arrays = []
-        for key, val in masses.items():
-            a = frame.mask(key)
-            if a in seen:
-                raise InvalidMassError(
-                    f"Mass.from_dict: keys {seen[a]!r} and {key!r} both denote the subset "
-                    f"{frame.format(a)}.")
-            seen[a] = key
-            arrays.append(np.asarray(val, dtype=np.float64))
-        if not seen:
-            raise InvalidMassError("Mass.from_dict needs at least one focal set. Got an empty mapping.")
-        try:
-            batch = np.broadcast_shapes(*(x.shape for x in arrays))
-        except ValueError:
-            raise InvalidMassError(
-                "Mass.from_dict: the mass arrays must broadcast to one batch shape. Got shapes "
-                f"{[x.shape for x in arrays]}.") from None
+        subsets, arrays, batch = _mapping_items(frame, masses, "Mass.from_dict")
         _fmt.check_dense(len(frame), batch, "Mass.from_dict")
         values = np.zeros(batch + (frame.size,))
-        for a, x in zip(seen, arrays):
+        for a, x in zip(subsets, arrays):
             values[..., a] = x
         return cls._wrap(frame, validate_values(values, frame, "Mass.from_dict", "masses"))
 
@@ -478,12 +570,8 @@ class Mass:
         """
         if not isinstance(frame, Frame):
             raise TypeError(f"The 'frame' parameter of Mass.bayesian must be a Frame. Got {frame!r}.")
-        p = np.asarray(probs, dtype=np.float64)
+        p = _singleton_probs(probs, frame, "Mass.bayesian", repr(frame))
         n = len(frame)
-        if p.ndim == 0 or p.shape[-1] != n:
-            raise InvalidMassError(
-                f"The 'probs' parameter of Mass.bayesian must have shape batch_shape + ({n},) for "
-                f"{frame!r}. Got shape {p.shape} instead.")
         _fmt.check_dense(n, p.shape[:-1], "Mass.bayesian")
         values = np.zeros(p.shape[:-1] + (frame.size,))
         values[..., 1 << np.arange(n)] = p
@@ -611,21 +699,6 @@ class Mass:
             return _fmt.zeta_sup(self._values)
         return self._values[..., self._sel(subset, "q")].sum(axis=-1)
 
-    def bel(self, subset: SubsetLike = None) -> np.ndarray:
-        """Deprecated alias of :meth:`belief` (warns, then calls it)."""
-        warn_renamed("Mass.bel()", "Mass.belief()")
-        return self.belief(subset)
-
-    def pl(self, subset: SubsetLike = None) -> np.ndarray:
-        """Deprecated alias of :meth:`plausibility` (warns, then calls it)."""
-        warn_renamed("Mass.pl()", "Mass.plausibility()")
-        return self.plausibility(subset)
-
-    def q(self, subset: SubsetLike = None) -> np.ndarray:
-        """Deprecated alias of :meth:`commonality` (warns, then calls it)."""
-        warn_renamed("Mass.q()", "Mass.commonality()")
-        return self.commonality(subset)
-
     def implicability(self) -> np.ndarray:
         """``b(A) = Σ_{B ⊆ A} m(B) = bel(A) + m(∅)`` of every subset, ``batch_shape + (2**n,)``."""
         return self._implicability().copy()
@@ -722,13 +795,7 @@ class Mass:
         >>> Mass.from_dict(Frame(["a", "b"]), {"a": 0.8, "b": 0.2}).discount(0.5)
         m({a}=0.4, {b}=0.1, Ω=0.5)
         """
-        r = _unit_interval(reliability, "reliability", "Mass.discount")
-        try:
-            shape = np.broadcast_shapes(r.shape, self.batch_shape)
-        except ValueError:
-            raise ValueError(
-                f"The 'reliability' parameter of Mass.discount must broadcast against batch_shape "
-                f"{self.batch_shape}. Got shape {r.shape}.") from None
+        r, shape = _reliability(reliability, self.batch_shape, "Mass.discount")
         _fmt.check_dense(len(self._frame), shape, "Mass.discount")
         out = self._values * r[..., None]
         out[..., self._frame.full] += 1.0 - r
@@ -782,10 +849,7 @@ class Mass:
         >>> Mass.simple(Frame(["a", "b"]), "a", 0.25).to_dict() == {frozenset({"a"}): 0.25, frozenset({"a", "b"}): 0.75}
         True
         """
-        if self.ndim:
-            raise ValueError(
-                f"Mass.to_dict works on a single mass; this one has batch_shape {self.batch_shape}. "
-                "Index it first, e.g. m[0].to_dict().")
+        self._require_single("to_dict")
         return {self._frame.subset(a): float(self._values[a])
                 for a in self._focal_order(np.flatnonzero(self._values).tolist())}
 

@@ -38,16 +38,15 @@ from __future__ import annotations
 import math
 import numbers
 import weakref
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
 
 from evidence import _fmt, _sparse_jit
-from evidence._deprecation import warn_renamed
 from evidence._frame import Frame, SubsetLike
-from evidence._mass import (NEG_TOL, SUM_TOL, Mass, _batch_shape_arg, _check_total, _first_bad, _fmt_pos,
-                            _unit_interval)
+from evidence._mass import (Mass, _Batched, _batch_shape_arg, _check_rows, _check_total, _first_bad, _float_copy,
+                            _mapping_items, _per_total, _reliability, _singleton_probs, _unit_interval)
 from evidence.exceptions import FrameMismatchError, InvalidFrameError, InvalidMassError
 
 __all__ = ["SparseMass", "SPARSE_LIMIT", "SPARSE_RULES", "combine_sparse", "conflict_sparse",
@@ -181,31 +180,8 @@ def _shapes(focal: np.ndarray, values: np.ndarray, owner: str, fparam: str = "fo
 def _validate_values(values: np.ndarray, focal: np.ndarray, frame: Frame, owner: str,
                      param: str = "values") -> np.ndarray:
     """The checks of :func:`evidence._mass.validate_values`, on slots: finite, >= 0, rows summing to 1."""
-    sums = values.sum(axis=-1)
-    if not np.all(np.isfinite(sums)):
-        finite = np.isfinite(values)
-        if not finite.all():
-            pos = _first_bad(~finite)
-            raise InvalidMassError(
-                f"The {param!r} parameter of {owner} must be finite. Got {float(values[pos])!r} at index {pos} "
-                f"(focal set {_fmt_subset(frame, focal[pos])}).")
-    if values.size and values.min() < 0:
-        worst = values.min()
-        if worst < -NEG_TOL:
-            pos = _first_bad(values == worst)
-            raise InvalidMassError(
-                f"The {param!r} parameter of {owner} must be non-negative. Got {float(worst)!r} at index {pos} "
-                f"(focal set {_fmt_subset(frame, focal[pos])}).")
-        values[values < 0] = 0.0
-        sums = values.sum(axis=-1)
-    bad = np.abs(sums - 1.0) > SUM_TOL
-    if np.any(bad):
-        pos = _first_bad(np.atleast_1d(bad)) if sums.ndim else ()
-        got = sums[pos] if sums.ndim else sums
-        raise InvalidMassError(
-            f"The {param!r} parameter of {owner} must sum to 1 over the last axis (the focal slots; tolerance "
-            f"{SUM_TOL:g}). Got a sum of {float(got)!r} at batch position {_fmt_pos(pos)}.")
-    return values
+    return _check_rows(values, lambda v: v.sum(axis=-1), lambda pos: f"focal set {_fmt_subset(frame, focal[pos])}",
+                       owner, param, axis_note="the focal slots; ")
 
 
 # ---------------------------------------------------------------------------
@@ -263,7 +239,7 @@ def _squeeze(keys: np.ndarray, vals: np.ndarray) -> tuple[np.ndarray, np.ndarray
 # ---------------------------------------------------------------------------
 # the object
 # ---------------------------------------------------------------------------
-class SparseMass:
+class SparseMass(_Batched):
     """A batch of mass functions on one frame, stored as focal sets and their masses.
 
     Shapes, said once: ``focal.shape == values.shape == batch_shape + (F,)``,
@@ -330,18 +306,15 @@ class SparseMass:
     """
 
     __slots__ = ("_frame", "_focal", "_values", "__weakref__")
+    _KIND = "SparseMass"
+    _LAST = "slot"
     __array_ufunc__ = None  # keep numpy from treating a SparseMass as an array operand
 
     def __init__(self, frame: Frame, focal: Any, values: Any, *, validate: bool = True) -> None:
         frame = _check_frame(frame, "SparseMass")
         if validate:
             f = _focal_array(focal, frame, "SparseMass")
-            try:
-                v = np.array(values, dtype=np.float64, copy=True)
-            except (TypeError, ValueError) as exc:
-                raise InvalidMassError(
-                    f"The 'values' parameter of SparseMass must be a numeric array. Got {type(values).__name__}: "
-                    f"{exc}") from None
+            v = _float_copy(values, "values", "SparseMass")
             f = _shapes(f, v, "SparseMass")
             v = _validate_values(v, f, frame, "SparseMass")
         else:
@@ -370,21 +343,10 @@ class SparseMass:
         self._init(frame, focal, values)
         return self
 
-    def __setattr__(self, name: str, value: object) -> None:
-        raise AttributeError(f"SparseMass is immutable; cannot set {name!r} (operations return new masses)")
-
-    def __delattr__(self, name: str) -> None:
-        raise AttributeError(f"SparseMass is immutable; cannot delete {name!r}")
-
     def __reduce__(self) -> tuple[Any, ...]:
         return (_rebuild, (self._frame, np.array(self._focal), np.array(self._values)))
 
     # -- basic properties ------------------------------------------------------
-    @property
-    def frame(self) -> Frame:
-        """The frame of discernment."""
-        return self._frame
-
     @property
     def focal(self) -> np.ndarray:
         """The focal sets, uint64 bitmasks, ``batch_shape + (F,)``, read-only."""
@@ -400,42 +362,10 @@ class SparseMass:
         """``F``, the number of slots per batch position."""
         return self._values.shape[-1]
 
-    @property
-    def batch_shape(self) -> tuple[int, ...]:
-        """The leading shape: one mass per batch position."""
-        return self._values.shape[:-1]
-
-    @property
-    def ndim(self) -> int:
-        """Number of batch dimensions (0 for a single mass)."""
-        return self._values.ndim - 1
-
-    def __len__(self) -> int:
-        if self.ndim == 0:
-            raise TypeError("len() of an unbatched SparseMass (batch_shape == ())")
-        return self._values.shape[0]
-
-    def __iter__(self) -> Iterator[SparseMass]:
-        if self.ndim == 0:
-            raise TypeError("iteration over an unbatched SparseMass (batch_shape == ())")
-        for i in range(self._values.shape[0]):
-            yield self[i]
-
     def __getitem__(self, index: Any) -> SparseMass:
         """Index the batch axes only; the slot axis is always kept."""
-        if self.ndim == 0:
-            raise IndexError("cannot index an unbatched SparseMass (batch_shape == ())")
-        if not isinstance(index, tuple):
-            index = (index,)
-        try:
-            values = self._values[index + (slice(None),)]
-            focal = self._focal[index + (slice(None),)]
-        except IndexError as exc:
-            raise IndexError(f"SparseMass batch index {index!r} does not fit batch_shape {self.batch_shape}: "
-                             f"{exc}") from None
-        if values.shape[-1] != self.slots:
-            raise IndexError(f"SparseMass batch index {index!r} must not touch the slot axis")
-        return SparseMass._wrap(self._frame, np.array(focal), np.array(values))
+        values, focal = self._index_batch(index, self._values, self._focal)
+        return SparseMass._wrap(self._frame, focal, values)
 
     def _rows(self) -> tuple[np.ndarray, np.ndarray]:
         """``(focal, values)`` as ``(rows, F)`` arrays (views where possible)."""
@@ -489,32 +419,9 @@ class SparseMass:
         (0.4, 3)
         """
         frame = _check_frame(frame, "SparseMass.from_dict")
-        if not isinstance(masses, Mapping):
-            raise TypeError(
-                f"The 'masses' parameter of SparseMass.from_dict must be a mapping {{subset: mass}}. "
-                f"Got {type(masses).__name__} instead.")
-        seen: dict[int, Any] = {}
-        arrays = []
-        for key, val in masses.items():
-            a = frame.mask(key)
-            if a in seen:
-                raise InvalidMassError(f"SparseMass.from_dict: keys {seen[a]!r} and {key!r} both denote the subset "
-                                       f"{frame.format(a)}.")
-            seen[a] = key
-            try:
-                arrays.append(np.asarray(val, dtype=np.float64))
-            except (TypeError, ValueError) as exc:
-                raise InvalidMassError(f"SparseMass.from_dict: the mass of {key!r} must be a number or an array "
-                                       f"of numbers. Got {val!r}: {exc}") from None
-        if not seen:
-            raise InvalidMassError("SparseMass.from_dict needs at least one focal set. Got an empty mapping.")
-        try:
-            batch = np.broadcast_shapes(*(x.shape for x in arrays))
-        except ValueError:
-            raise InvalidMassError("SparseMass.from_dict: the mass arrays must broadcast to one batch shape. Got "
-                                   f"shapes {[x.shape for x in arrays]}.") from None
+        subsets, arrays, batch = _mapping_items(frame, masses, "SparseMass.from_dict")
         values = np.stack([np.broadcast_to(x, batch) for x in arrays], axis=-1)
-        focal = np.broadcast_to(np.array(list(seen), dtype=np.uint64), values.shape)
+        focal = np.broadcast_to(np.array(subsets, dtype=np.uint64), values.shape)
         values = _validate_values(values, focal, frame, "SparseMass.from_dict", "masses")
         return cls._wrap(frame, focal, values)
 
@@ -545,12 +452,8 @@ class SparseMass:
     def bayesian(cls, frame: Frame, probs: Any, *, validate: bool = True) -> SparseMass:
         """Probabilities on the singletons, ``probs`` of shape ``batch_shape + (n,)`` in frame order (n slots)."""
         frame = _check_frame(frame, "SparseMass.bayesian")
-        p = np.array(probs, dtype=np.float64)
+        p = _singleton_probs(probs, frame, "SparseMass.bayesian", _frame_label(frame))
         n = len(frame)
-        if p.ndim == 0 or p.shape[-1] != n:
-            raise InvalidMassError(
-                f"The 'probs' parameter of SparseMass.bayesian must have shape batch_shape + ({n},) for "
-                f"{_frame_label(frame)}. Got shape {p.shape} instead.")
         focal = np.broadcast_to(_U1 << np.arange(n, dtype=np.uint64), p.shape)
         if validate:
             p = _validate_values(p, focal, frame, "SparseMass.bayesian", "probs")
@@ -642,10 +545,7 @@ class SparseMass:
         ...     frozenset({"a"}): 0.5, frozenset({"a", "b"}): 0.5}
         True
         """
-        if self.ndim:
-            raise ValueError(
-                f"SparseMass.to_dict works on a single mass; this one has batch_shape {self.batch_shape}. "
-                "Index it first, e.g. m[0].to_dict().")
+        self._require_single("to_dict")
         d = self._merged_dict()
         return {self._frame.subset(a): float(d[a]) for a in self._order(list(d))}
 
@@ -702,21 +602,6 @@ class SparseMass:
         a = np.uint64(self._frame.mask(subset))
         return np.where((self._focal & a) == a, self._values, 0.0).sum(axis=-1)
 
-    def bel(self, subset: SubsetLike = None) -> np.ndarray:
-        """Deprecated alias of :meth:`belief` (warns, then calls it)."""
-        warn_renamed("SparseMass.bel()", "SparseMass.belief()")
-        return self.belief(subset)
-
-    def pl(self, subset: SubsetLike = None) -> np.ndarray:
-        """Deprecated alias of :meth:`plausibility` (warns, then calls it)."""
-        warn_renamed("SparseMass.pl()", "SparseMass.plausibility()")
-        return self.plausibility(subset)
-
-    def q(self, subset: SubsetLike = None) -> np.ndarray:
-        """Deprecated alias of :meth:`commonality` (warns, then calls it)."""
-        warn_renamed("SparseMass.q()", "SparseMass.commonality()")
-        return self.commonality(subset)
-
     # -- probability transforms ----------------------------------------------------
     def _bit_sums(self, w: np.ndarray) -> np.ndarray:
         """``out[..., i] = Σ_j w[..., j] · [frame[i] ∈ focal[..., j]]``, ``batch_shape + (n,)``."""
@@ -750,14 +635,7 @@ class SparseMass:
         ``m(∅) = 1`` (:class:`~evidence.TotalConflictError`, or NaN rows with
         ``on_total_conflict="nan"``).
         """
-        out = self._pignistic_scores()
-        s = 1.0 - self.mass(())
-        zero = _check_total(s, on_total_conflict, "SparseMass.pignistic")
-        with np.errstate(invalid="ignore", divide="ignore"):
-            out = out / s[..., None]
-        if np.any(zero):
-            out[zero] = np.nan
-        return out
+        return _per_total(self._pignistic_scores(), 1.0 - self.mass(()), on_total_conflict, "SparseMass.pignistic")
 
     def plausibility_transform(self, *, on_total_conflict: str = "raise") -> np.ndarray:
         """Cobb–Shenoy ``pl({ω}) / Σ_ω' pl({ω'})``, ``batch_shape + (n,)`` (undefined where ``m(∅) = 1``)."""
@@ -783,13 +661,7 @@ class SparseMass:
         >>> ev.SparseMass.from_dict(ev.Frame(["a", "b"]), {"a": 0.8, "b": 0.2}).discount(0.5)
         SparseMass({a}=0.4, {b}=0.1, Ω=0.5)
         """
-        r = _unit_interval(reliability, "reliability", "SparseMass.discount")
-        try:
-            shape = np.broadcast_shapes(r.shape, self.batch_shape)
-        except ValueError:
-            raise ValueError(
-                f"The 'reliability' parameter of SparseMass.discount must broadcast against batch_shape "
-                f"{self.batch_shape}. Got shape {r.shape}.") from None
+        r, shape = _reliability(reliability, self.batch_shape, "SparseMass.discount")
         full = _full(self._frame)
         focal = np.broadcast_to(self._focal, shape + (self.slots,))
         values = self._values * r[..., None]
