@@ -42,7 +42,7 @@ import numpy as np
 
 from earlyturn.continuous import ContinuousError, ContinuousFusion, ContinuousSettings, _plain
 
-__all__ = ["detect", "write_outputs", "TABLE_COLUMNS", "MAX_FIGURES"]
+__all__ = ["detect", "run_detector", "write_outputs", "TABLE_COLUMNS", "MAX_FIGURES"]
 
 #: The report's columns: (key of the pooled event metrics, heading, format).
 TABLE_COLUMNS: tuple[tuple[str, str, str], ...] = (
@@ -62,6 +62,19 @@ MAX_FIGURES = 12
 DETECTORS = ("continuous", "baseline")
 
 
+def run_detector(model: ContinuousFusion, recs: Any) -> tuple[Any, tuple[np.ndarray, ...]]:
+    """What ``detect`` runs on held-out recordings: ``model``'s batch run over ``recs`` (a
+    :class:`FramedRecordings`) and its triggers ``(row, frame, label, score)``.
+
+    The batch run is the twin of the streaming engine (:class:`earlyturn.live.LiveFusion`,
+    which ``replay`` and ``live`` drive frame by frame through ``ContinuousFusion.step``):
+    the same per-frame numbers and triggers (``tests/earlyturn/test_one_engine.py``), at a
+    fraction of the cost, which is what makes all folds of a large file fit in minutes.
+    """
+    out = model.run(recs.X, recs.lengths)
+    return out, model.triggers(out)
+
+
 def _fold(shared: tuple[Any, ContinuousSettings, frozenset[int]], item: tuple[int, Any]
           ) -> dict[str, Any]:
     """Fit both detectors without ``item``'s subject and run its recordings."""
@@ -78,8 +91,7 @@ def _fold(shared: tuple[Any, ContinuousSettings, frozenset[int]], item: tuple[in
     base = WindowBaseline(frame_rate=recs.frame_rate, seed=settings.seed).fit(
         train.X, train.frame_labels(), train.lengths, n_classes=recs.n_classes)
     t2 = time.perf_counter()
-    out = ours.run(test.X, test.lengths)
-    r, f, lab, score = ours.triggers(out)
+    out, (r, f, lab, score) = run_detector(ours, test)
     t3 = time.perf_counter()
     bt = base.triggers(test.X, test.lengths)
     b_p = base.event_probability(test.X, test.lengths)
@@ -361,3 +373,158 @@ def write_outputs(result: dict[str, Any], out: str | os.PathLike[str], *, source
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return out
+
+
+# ---------------------------------------------------------------------------------------------
+# Conflict under faults (issue 13, item 2: measured)
+# ---------------------------------------------------------------------------------------------
+
+#: The faults of :func:`conflict_under_faults`, each on one sensor over a window of frames.
+FAULT_KINDS: tuple[str, ...] = ("dropout", "stuck", "noise", "offset", "swap", "disagree")
+
+
+def inject_window_fault(x: np.ndarray, cols: np.ndarray, kind: str, a: int, b: int,
+                        rng: np.random.Generator) -> np.ndarray:
+    """A copy of one recording's frames ``x`` (T, C) with a fault on channels ``cols`` in
+    frames ``[a, b)``; the frames outside are untouched.
+
+    ``dropout``: the channels are missing (NaN: the sensor drops out and comes back at
+    ``b``); ``stuck``: they hold their value at ``a``; ``noise``: Gaussian noise of 3
+    standard deviations (the channel's own over the recording) is added; ``offset``: a
+    jump of ± 3 of them; ``swap``: the two channels of largest deviation exchange their
+    values (nothing when the sensor has one channel); ``disagree``: the channels carry
+    the same sensor's values from half a recording later (circularly), real data of
+    this sensor that belongs to another moment, so that it disagrees with the others.
+    """
+    if kind not in FAULT_KINDS:
+        raise ContinuousError(f"inject_window_fault: 'kind' must be one of {FAULT_KINDS}; got "
+                              f"{kind!r}")
+    out = np.array(x, dtype=np.float64)
+    T = out.shape[0]
+    xs = out[:, cols]
+    with np.errstate(invalid="ignore"):
+        sd = np.nanstd(xs, axis=0) if np.isfinite(xs).any() else np.ones(len(cols))
+    sd = np.where(np.isfinite(sd) & (sd > 0), sd, 1.0)
+    w = xs[a:b]
+    if kind == "dropout":
+        new = np.full_like(w, np.nan)
+    elif kind == "stuck":
+        at = xs[a]
+        new = np.broadcast_to(at, w.shape).copy()
+    elif kind == "noise":
+        new = w + 3.0 * sd * rng.standard_normal(w.shape)
+    elif kind == "offset":
+        new = w + 3.0 * sd * np.where(rng.uniform(size=len(cols)) < 0.5, -1.0, 1.0)
+    elif kind == "swap":
+        new = w.copy()
+        if len(cols) >= 2:
+            i, j = np.argsort(-sd)[:2]
+            new[:, [i, j]] = w[:, [j, i]]
+    else:
+        new = xs[(np.arange(a, b) + T // 2) % T]
+    out[a:b, cols] = new
+    return out
+
+
+def _source_agreement(model: ContinuousFusion, x: np.ndarray) -> np.ndarray:
+    """(T,) bool: every non-vacuous source's arg-max class is the same (None vacuous: True)."""
+    masses = model._source_masses(x, model._sources)           # (T, S, 2**k)
+    k = model.n_classes
+    singles = masses[..., 1 << np.arange(k)]                     # (T, S, k)
+    vac = masses[..., -1] >= 1.0 - 1e-12
+    arg = np.argmax(singles, axis=-1)
+    arg = np.where(vac, -1, arg)
+    first = np.max(arg, axis=1)                                  # some non-vacuous source's
+    return np.all((arg == first[:, None]) | vac, axis=1)
+
+
+def conflict_under_faults(model: ContinuousFusion, recs: Any, *,
+                          kinds: tuple[str, ...] = FAULT_KINDS,
+                          window: tuple[float, float] = (1 / 3, 2 / 3),
+                          recovery_s: float = 2.0, seed: int = 0) -> dict[str, Any]:
+    """How the fused conflict K of ``model`` answers faults on held-out recordings ``recs``.
+
+    For every sensor and every kind of :data:`FAULT_KINDS`, the fault is put on
+    that sensor over ``window`` (fractions of each recording: the middle third by
+    default) of every recording (:func:`inject_window_fault`), and the recordings
+    run causally through the detector (``ContinuousFusion.run``, the batch twin of
+    the streaming engine). Against the same recordings without the fault:
+
+    - ``K_faulty`` / ``K_healthy``: mean K over the window's frames, faulty and healthy
+      run (the same frames);
+    - ``auroc``: of K, the window's frames of the faulty run (positive) against the
+      same frames of the healthy run (0.5: K does not see the fault; above: K rises);
+    - ``K_after`` / ``K_after_healthy``: mean K over the ``recovery_s`` seconds after
+      the window (the sensor is back);
+    - ``f1``, ``false_alarms_per_minute``: the event metrics with the fault.
+
+    And on the healthy run alone, ``agreement``: mean K over frames where every
+    non-vacuous source names the same class (arg-max) and where they do not, and
+    the AUROC of K for "the sources disagree".
+    """
+    from predictors.evaluation import event_metrics
+
+    from earlyturn.diagnostics import auroc
+
+    if not isinstance(model, ContinuousFusion) or not model.is_fitted:
+        raise ContinuousError("conflict_under_faults: 'model' must be a fitted ContinuousFusion")
+    lo, hi = window
+    if not 0 <= lo < hi <= 1:
+        raise ContinuousError(f"conflict_under_faults: 'window' must be fractions 0 <= a < b <= 1;"
+                              f" got {window!r}")
+    rate = float(recs.frame_rate)
+    L = recs.lengths.astype(np.int64)
+    X = np.asarray(recs.X, dtype=np.float64)
+    ch = [str(c) for c in recs.channels]
+    idx = np.array([ch.index(c) for c in model.channels_])
+    X = X[:, :, idx]
+    sens = np.array(model.sensors_)
+    healthy = model.run(X, L)
+    base = event_metrics(model.triggers(healthy)[:3], recs.events, L, rate).pooled
+    R, Tm = X.shape[:2]
+    win = np.zeros((R, Tm), dtype=bool)
+    after = np.zeros((R, Tm), dtype=bool)
+    bounds = []
+    for r in range(R):
+        a, b = int(np.floor(lo * L[r])), int(np.floor(hi * L[r]))
+        b = max(b, a + 1)
+        bounds.append((a, b))
+        win[r, a:b] = True
+        after[r, b: min(L[r], b + int(round(recovery_s * rate)))] = True
+    agree = np.zeros((R, Tm), dtype=bool)
+    valid = np.arange(Tm)[None, :] < L[:, None]
+    for r in range(R):
+        agree[r, : L[r]] = _source_agreement(model, X[r, : L[r]])
+    Kh = healthy.conflict
+    out: dict[str, Any] = {
+        "recordings": [str(v) for v in recs.recording], "frames": int(L.sum()),
+        "window": [float(lo), float(hi)], "recovery_s": float(recovery_s),
+        "healthy": {"K_mean": float(np.nanmean(Kh[valid])), "f1": base["f1"],
+                    "false_alarms_per_minute": base["false_alarms_per_minute"]},
+        "agreement": {"K_agree": float(np.nanmean(Kh[valid & agree])) if (valid & agree).any()
+                      else None,
+                      "K_disagree": float(np.nanmean(Kh[valid & ~agree]))
+                      if (valid & ~agree).any() else None,
+                      "share_disagree": float((valid & ~agree).sum() / valid.sum()),
+                      "auroc_disagree": auroc(Kh[valid], ~agree[valid])},
+        "faults": [],
+    }
+    rng = np.random.default_rng(seed)
+    for sensor in dict.fromkeys(model.sensors_):
+        cols = np.flatnonzero(sens == sensor)
+        for kind in kinds:
+            Xf = X.copy()
+            for r, (a, b) in enumerate(bounds):
+                Xf[r, : L[r]] = inject_window_fault(X[r, : L[r]], cols, kind, a, b, rng)
+            res = model.run(Xf, L)
+            m = event_metrics(model.triggers(res)[:3], recs.events, L, rate).pooled
+            Kf = res.conflict
+            out["faults"].append({
+                "sensor": sensor, "kind": kind,
+                "K_faulty": float(np.nanmean(Kf[win])), "K_healthy": float(np.nanmean(Kh[win])),
+                "auroc": auroc(np.concatenate([Kf[win], Kh[win]]),
+                               np.concatenate([np.ones(win.sum()), np.zeros(win.sum())])),
+                "K_after": float(np.nanmean(Kf[after])) if after.any() else None,
+                "K_after_healthy": float(np.nanmean(Kh[after])) if after.any() else None,
+                "f1": m["f1"], "false_alarms_per_minute": m["false_alarms_per_minute"]})
+    return _plain(out)

@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import csv
 import io
+import os
 import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -50,7 +51,8 @@ import numpy as np
 
 from earlyturn.errors import EarlyturnError
 
-__all__ = ["ReplayError", "parse_dropout", "ReplayResult", "replay", "find_recording", "spans"]
+__all__ = ["ReplayError", "parse_dropout", "ReplayResult", "replay", "replay_continuous",
+           "find_recording", "spans"]
 
 
 class ReplayError(EarlyturnError):
@@ -184,6 +186,13 @@ class ReplayResult:
     sensors : list of str
     recording : str
     simulated : bool
+    hypotheses : list of str
+        The keys of ``belief`` and ``plausibility``.
+    trigger : ndarray of int, shape (T,), optional
+        A continuous model's act-now rule: the class index it names where it
+        fires, 0 elsewhere (None for a segment fusion model, which has none).
+    score : ndarray, shape (T,), optional
+        What the rule reads, bel of a request.
     """
 
     times: np.ndarray
@@ -197,6 +206,8 @@ class ReplayResult:
     recording: str
     simulated: bool = False
     hypotheses: list[str] = field(default_factory=lambda: ["operating", "requesting"])
+    trigger: np.ndarray | None = None
+    score: np.ndarray | None = None
 
     @property
     def n_frames(self) -> int:
@@ -210,6 +221,8 @@ class ReplayResult:
         cols = ["time", "truth", "decision", "conflict"]
         cols += [f"bel_{h}" for h in self.hypotheses] + [f"pl_{h}" for h in self.hypotheses]
         cols += [f"dropped_{s}" for s in self.sensors]
+        if self.trigger is not None:
+            cols += ["trigger", "score"]
         buf = io.StringIO()
         w = csv.writer(buf)
         w.writerow(cols)
@@ -219,8 +232,36 @@ class ReplayResult:
             row += [f"{self.belief[h][t]:.6f}" for h in self.hypotheses]
             row += [f"{self.plausibility[h][t]:.6f}" for h in self.hypotheses]
             row += [int(self.dropped[s][t]) for s in self.sensors]
+            if self.trigger is not None:
+                row += [int(self.trigger[t]), f"{self.score[t]:.6g}"]
             w.writerow(row)
         return atomic_write_text(path, buf.getvalue(), parents=True)
+
+    def detections(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(frame, label, score)`` of every trigger of the act-now rule, in frame order.
+
+        Raises
+        ------
+        ReplayError
+            A segment fusion model's replay (it has no act-now rule).
+        """
+        if self.trigger is None:
+            raise ReplayError("This replay ran a segment fusion model, which has no act-now "
+                              "rule; replay a continuous detector (ContinuousFusion.save) for "
+                              "triggers.")
+        at = np.flatnonzero(self.trigger > 0)
+        return at.astype(np.int64), self.trigger[at].astype(np.int64), self.score[at]
+
+    def detections_csv(self, path: str | Path) -> Path:
+        """Write the triggers as ``earlyturn detect``'s ``detections.csv`` does: columns
+        ``recording,frame,label,score`` (nothing partial)."""
+        from evidence.files import atomic_write_text
+
+        frames, labels, scores = self.detections()
+        lines = ["recording,frame,label,score"]
+        lines += [f"{self.recording},{int(f)},{int(lab)},{float(sc):.6g}"
+                  for f, lab, sc in zip(frames, labels, scores)]
+        return atomic_write_text(path, "\n".join(lines) + "\n", parents=True)
 
     def requests(self) -> list[tuple[float, float]]:
         """True request periods (seconds)."""
@@ -230,10 +271,13 @@ class ReplayResult:
         return float(np.median(np.diff(self.times))) if self.n_frames > 1 else 0.05
 
     def plot(self, path: str | Path, title: str | None = None,
-             hypothesis: str = "requesting") -> Path:
-        """Draw belief, plausibility and conflict with request and dropout spans (PNG)."""
+             hypothesis: str | None = None) -> Path:
+        """Draw belief, plausibility and conflict with request and dropout spans (PNG);
+        ``hypothesis`` default the last of :attr:`hypotheses` (``requesting``, or a
+        continuous model's ``request``)."""
         from earlyturn.report import plot_belief
 
+        hypothesis = hypothesis or self.hypotheses[-1]
         dt = self._dt()
         return plot_belief(self.times, self.belief[hypothesis], self.plausibility[hypothesis],
                            self.conflict, path, requests=self.requests(),
@@ -257,17 +301,28 @@ def _get(obj: Any, *names: str) -> Any:
     raise ReplayError(f"The aligned recording has none of the attributes {names}.")
 
 
-def replay(recording: str | Path, models: str | Path, dropout: Sequence[str] | str = (),
-           seed: int = 0, simulated: bool | None = None, window: int | None = None
-           ) -> ReplayResult:
-    """Run saved fusion models over a whole recording.
+def replay(recording: str | Path, models: Any, dropout: Sequence[str] | str = (),
+           seed: int = 0, simulated: bool | None = None, window: int | None = None,
+           name: str | None = None) -> ReplayResult:
+    """Run a saved model over a whole recording.
+
+    A continuous detector (:class:`~earlyturn.continuous.ContinuousFusion`)
+    goes to :func:`replay_continuous`: through the streaming engine of
+    ``earlyturn live``, frame by frame. A segment fusion model runs its
+    windowed batch fusion below (equal to the live engine on it, tested).
 
     Parameters
     ----------
     recording : path
-        The recording file (what :func:`earlyturn.data.read_recording` reads).
-    models : path
-        A directory written by :meth:`earlyturn.experiments.FusionModel.save`.
+        The recording file (what :func:`earlyturn.data.read_recording` reads);
+        for a continuous detector also a recordings ``.npz`` or a dataset
+        directory (:func:`replay_continuous`).
+    models : path or model
+        A directory written by :meth:`earlyturn.experiments.FusionModel.save`
+        or by :meth:`earlyturn.continuous.ContinuousFusion.save` (or the
+        fitted model itself).
+    name : str, optional
+        Continuous detectors: which recording of a recordings file or dataset.
     dropout : str or sequence of str
         Dropout SPECs (module docstring).
     seed : int
@@ -282,9 +337,17 @@ def replay(recording: str | Path, models: str | Path, dropout: Sequence[str] | s
     -------
     ReplayResult
     """
-    from earlyturn.models import decisions, load_fusion_model
+    from earlyturn.live.engine import is_continuous, load_model
+    from earlyturn.models import decisions
 
-    model = load_fusion_model(models)
+    model = load_model(models) if isinstance(models, str | os.PathLike) else models
+    if is_continuous(model):
+        return replay_continuous(recording, model, dropout=dropout, seed=seed,
+                                 simulated=simulated, name=name)
+    if name is not None:
+        raise ReplayError(f"The name parameter of replay picks a recording of a recordings "
+                          f"file for a continuous detector; the models {models} are a segment "
+                          f"fusion model, which replays one XDF recording.")
     al = _aligned(recording)
     frames = np.asarray(_get(al, "frames", "X", "values"), dtype=np.float64)
     times = np.asarray(_get(al, "times", "t"), dtype=np.float64)
@@ -350,6 +413,186 @@ def replay(recording: str | Path, models: str | Path, dropout: Sequence[str] | s
                         decision=dec, truth=truth, dropped=dropped, sensors=list(model.sensors_),
                         recording=Path(recording).name, simulated=bool(simulated),
                         hypotheses=hyps)
+
+
+def replay_continuous(source: str | Path, model: Any, *, name: str | None = None,
+                      dropout: Sequence[str] | str = (), seed: int = 0,
+                      simulated: bool | None = None) -> ReplayResult:
+    """A continuous detector over one whole recording, through the live engine.
+
+    The recording's samples are pushed into :class:`earlyturn.live.LiveFusion`
+    (the engine of ``earlyturn live``, no network) and every frame is polled
+    out of it: framing by timestamp at the model's frame rate, the model's
+    ``step`` per frame, the act-now rule. So replay = live on the same
+    samples, and both = ``earlyturn detect``'s batch run (tested).
+
+    Parameters
+    ----------
+    source : path
+        An XDF recording (with its events table; for a model fitted on the
+        paper's channels, i.e. on a dataset of ``earlyturn simulate``); a
+        dataset directory (``name`` picks the recording, e.g.
+        ``sub-01_run-1``; its XDF is replayed); or a recordings ``.npz``
+        (``name`` picks the row; default its only recording), whose frames are
+        pushed as one stream per sensor, one sample per frame.
+    model : ContinuousFusion or path
+    dropout : str or sequence of str
+        Dropout SPECs (module docstring; seconds): the dropped sensor
+        delivers nothing on those frames (its samples are not pushed).
+
+    Raises
+    ------
+    ReplayError
+        A recording that lacks the model's channels, a name not in the file,
+        a file of several recordings without ``name``.
+    """
+    from earlyturn.live.engine import LiveFusion, is_continuous, load_model
+
+    if isinstance(model, str | os.PathLike):
+        model = load_model(model)
+    if not is_continuous(model):
+        raise ReplayError(f"replay_continuous runs a continuous detector (ContinuousFusion); "
+                          f"got {type(model).__name__}")
+    path = Path(source)
+    rate = float(model.frame_rate_)
+    sensors = list(dict.fromkeys(model.sensors_))
+    if path.is_dir():
+        if name is None:
+            raise ReplayError(f"{path} is a dataset directory: name the recording to replay "
+                              f"(e.g. sub-01_run-1)")
+        cands = sorted(path.glob(f"**/{name}_recording.xdf"))
+        if not cands:
+            raise ReplayError(f"The dataset {path} has no recording {name!r} "
+                              f"(**/{name}_recording.xdf)")
+        path, name = cands[0], None
+    if path.suffix == ".npz":
+        return _replay_frames(path, model, name, dropout, seed, simulated, rate, sensors)
+    if name is not None:
+        raise ReplayError(f"The name parameter picks a recording of a recordings file or a "
+                          f"dataset; {path} is one recording")
+    from earlyturn.data.channels import STREAM_ORDER
+    from earlyturn.data.recordings import read_recording
+
+    rec = read_recording(path, allow_missing=True)
+    engine = LiveFusion(model, start=rec.start, horizon=None)  # a whole recording at once
+    lost = [n for n in engine.streams if n not in rec.streams]
+    if not set(engine.streams) <= set(STREAM_ORDER):
+        raise ReplayError(f"The detector reads the channels of its own sensors {sensors} "
+                          f"(streams {list(engine.streams)}); the XDF recording {path} has the "
+                          f"paper's streams: replay a recordings file of those sensors instead")
+    T = int(np.floor(rec.duration * rate + 1e-9))
+    mask = _dropout_mask(dropout, rate, sensors, seed, T)
+    for n in engine.streams:
+        if n in lost:
+            continue
+        st = rec.streams[n]
+        col = sensors.index(engine.specs[n].sensor)
+        keep = _kept(st.timestamps - rec.start, rate, mask[:, col])
+        engine.push(n, st.values[keep], st.timestamps[keep], now=rec.start)
+    frames = engine.poll(rec.start + T / rate + 1.0, limit=T)
+    truth = _event_truth(rec.events, model.classes_, rate, T)
+    if simulated is None:
+        simulated = _is_simulated(path)
+    return _result(frames, engine, truth, mask, path.name, bool(simulated))
+
+
+def _dropout_mask(dropout: Sequence[str] | str, rate: float, sensors: list[str], seed: int,
+                  T: int) -> np.ndarray:
+    if not dropout:
+        return np.zeros((T, len(sensors)), dtype=bool)
+    return parse_dropout(dropout, frame_rate=rate, sensors=sensors, seed=seed).mask(T, sensors)
+
+
+def _kept(rel: np.ndarray, rate: float, dropped: np.ndarray) -> np.ndarray:
+    """Samples (at ``rel`` seconds) outside the dropped frames."""
+    if not dropped.any():
+        return np.ones(rel.shape, dtype=bool)
+    fr = np.floor(rel * rate).astype(np.int64)
+    inside = (fr >= 0) & (fr < dropped.size)
+    out = np.ones(rel.shape, dtype=bool)
+    out[inside] = ~dropped[fr[inside]]
+    return out
+
+
+def _replay_frames(path: Path, model: Any, name: str | None, dropout: Any, seed: int,
+                   simulated: bool | None, rate: float, sensors: list[str]) -> ReplayResult:
+    from earlyturn.data.recordings_npz import load_recordings
+    from earlyturn.live.engine import LiveFusion
+
+    recs = load_recordings(path)
+    if name is None:
+        if recs.n_recordings != 1:
+            raise ReplayError(f"The recordings file {path} holds {recs.n_recordings} "
+                              f"recordings; name the one to replay (--name), one of "
+                              f"{recs.recording.tolist()[:8]}"
+                              f"{' ...' if recs.n_recordings > 8 else ''}")
+        row = 0
+    else:
+        try:
+            row = recs.row_of(name)
+        except Exception as exc:  # RecordingsError: names the file and the names
+            raise ReplayError(str(exc)) from None
+    if abs(float(recs.frame_rate) - rate) > 1e-9 * rate:
+        raise ReplayError(f"The recordings file {path} is framed at {recs.frame_rate:g} "
+                          f"frames/s; the detector was fitted at {rate:g}")
+    chans = [str(c) for c in recs.channels]
+    lost = [c for c in model.channels_ if c not in chans]
+    if lost:
+        raise ReplayError(f"The recordings file {path} lacks the channels {lost} that the "
+                          f"detector reads")
+    T = int(recs.lengths[row])
+    x = recs.frames(row)[:T]
+    mask = _dropout_mask(dropout, rate, sensors, seed, T)
+    engine = LiveFusion(model, start=0.0, horizon=None)
+    stamps = (np.arange(T) + 0.5) / rate              # mid-frame: one sample per frame
+    for n in engine.streams:
+        spec = engine.specs[n]
+        cols = [chans.index(c) for c, s in zip(model.channels_, model.sensors_)
+                if s == spec.sensor]
+        keep = ~mask[:, sensors.index(spec.sensor)]
+        engine.push(n, x[keep][:, cols], stamps[keep], now=0.0)
+    frames = engine.poll(T / rate + 1.0, limit=T)
+    truth = recs.frame_labels()[row, :T].astype(np.int64)
+    return _result(frames, engine, truth, mask, str(recs.recording[row]),
+                   bool(simulated) if simulated is not None else False)
+
+
+def _event_truth(events: Any, classes: Sequence[str], rate: float, T: int) -> np.ndarray:
+    """The class index of every frame from an events table (0 background; -1 unknown: an
+    event whose state and instrument are no class of the model)."""
+    from earlyturn.data.framing import event_frames
+
+    classes = [str(c) for c in classes]
+    out = np.zeros(T, dtype=np.int64)
+    starts, stops = event_frames(events, rate)
+    for a, b, st, ins in zip(starts, stops, events.state, events.instrument):
+        if st == "operating":
+            continue
+        lab = classes.index(ins) if ins in classes else classes.index(st) if st in classes \
+            else (1 if len(classes) == 2 else -1)
+        out[min(a, T): min(b, T)] = lab
+    return out
+
+
+def _result(frames: list, engine: Any, truth: np.ndarray, mask: np.ndarray, name: str,
+            simulated: bool) -> ReplayResult:
+    T = truth.size
+    if len(frames) != T:
+        raise ReplayError(f"The engine gave {len(frames)} frames of the {T} of {name}")
+    hyps = list(engine.hypotheses)
+    sensors = list(engine.sensors)
+    present = np.array([[f.present[s] for s in sensors] for f in frames],
+                       dtype=bool).reshape(T, len(sensors))
+    return ReplayResult(
+        times=np.arange(T) / engine.rate,
+        belief={h: np.array([f.belief[h] for f in frames]) for h in hyps},
+        plausibility={h: np.array([f.plausibility[h] for f in frames]) for h in hyps},
+        conflict=np.array([f.conflict for f in frames]),
+        decision=np.array([f.decision for f in frames], dtype=np.int64), truth=truth,
+        dropped={s: mask[:, i] | ~present[:, i] for i, s in enumerate(sensors)},
+        sensors=sensors, recording=name, simulated=simulated, hypotheses=hyps,
+        trigger=np.array([f.trigger for f in frames], dtype=np.int64),
+        score=np.array([f.score for f in frames]))
 
 
 def _learned_windows(model: Any, held: np.ndarray, channels: list[str], windows: Any,

@@ -298,33 +298,46 @@ def evaluate(segments: Annotated[Path, typer.Option(help="Segments file (.npz)."
 
 
 def replay(recording: Annotated[Path, typer.Argument(help="A recording (.xdf with its "
-                                                           "_events.tsv).")],
-           models: Annotated[Path, typer.Option(help="Directory of saved fusion models "
-                                                     "(DIR/models/fusion of `earlyturn run`).")],
+                                                           "_events.tsv); for a continuous "
+                                                           "detector also a recordings .npz or "
+                                                           "a dataset directory (with --name).")],
+           models: Annotated[Path, typer.Option(help="Saved model: a segment fusion model "
+                                                     "(DIR/models/fusion of `earlyturn run`) or "
+                                                     "a continuous detector "
+                                                     "(ContinuousFusion.save).")],
            dropout: Annotated[list[str] | None, typer.Option(
                help="Dropout SPEC (repeatable), e.g. myo:permanent@60, "
                     "kinect:bursts:rate=0.1,mean=20, epoc:intervals=10-20,30-40.")] = None,
            seed: Annotated[int, typer.Option(help="Seed of random dropout bursts.")] = 0,
+           name: Annotated[str | None, typer.Option(
+               help="Continuous detector: the recording of a recordings file or dataset "
+                    "to replay.")] = None,
            out: Annotated[Path | None, typer.Option(help="Output directory (default: next to "
                                                          "the recording's name in ./runs/replay)."
                                                     )] = None) -> None:
-    """Per-frame fused belief, plausibility and conflict over a whole recording (CSV + PNG)."""
+    """Per-frame fused belief, plausibility and conflict over a whole recording (CSV + PNG);
+    a continuous detector's triggers too (detections.csv columns)."""
+    from earlyturn.errors import EarlyturnError
     from earlyturn.replay import ReplayError, replay as do_replay
 
     out = out or Path("runs/replay")
     try:
-        result = do_replay(recording, models, dropout=list(dropout or []), seed=seed)
-    except (ReplayError, ValueError, FileNotFoundError) as exc:
+        result = do_replay(recording, models, dropout=list(dropout or []), seed=seed, name=name)
+    except (ReplayError, EarlyturnError, ValueError, FileNotFoundError) as exc:
         raise _fail(str(exc)) from None
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:  # an --out that is a file
         raise _fail(f"--out {out}: {exc}") from None
-    stem = recording.name.split(".")[0]
+    stem = name or recording.name.split(".")[0]
     csv = result.to_csv(out / f"{stem}_belief.csv")
     png = result.plot(out / f"{stem}_belief.png")
+    extra = ""
+    if result.trigger is not None:
+        det = result.detections_csv(out / f"{stem}_detections.csv")
+        extra = f"; {int((result.trigger > 0).sum())} triggers: {det}"
     typer.echo(f"{result.n_frames} frames; mean conflict {result.conflict.mean():.3f}; "
-               f"CSV: {csv}  PNG: {png}")
+               f"CSV: {csv}  PNG: {png}{extra}")
 
 
 def register(app: typer.Typer) -> None:

@@ -29,8 +29,9 @@ def _stop_on_signals(stop: threading.Event) -> None:
 
 
 def live_cmd(
-    models: Path = typer.Option(..., "--models", help="Models directory written by "
-                                "`earlyturn run` (OUT/models/fusion)."),
+    models: Path = typer.Option(..., "--models", help="Saved model: a continuous detector "
+                                "(ContinuousFusion.save) or a segment fusion model "
+                                "(OUT/models/fusion of `earlyturn run`)."),
     config: Path = typer.Option(None, "--config", help="TOML file with a \\[live] table "
                                 "(timeout, grace, streams...; see docs/live.md)."),
     record: Path = typer.Option(None, "--record", help="Write what was received and decided "
@@ -49,11 +50,13 @@ def live_cmd(
                                     "$LSLAPICFG, else the package's loopback-only file)."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No per-second status lines."),
 ) -> None:
-    """Fuse the sensors' LSL streams live at 20 Hz and publish the belief on an LSL outlet."""
+    """Fuse the sensors' LSL streams live, frame by frame, and publish the belief (and a
+    continuous detector's act-now trigger) on an LSL outlet."""
     from dataclasses import replace
 
     from rich.console import Console
 
+    from earlyturn.errors import EarlyturnError
     from earlyturn.models import ExperimentError
     from earlyturn.live import LiveConfig, LiveError, LiveSession
 
@@ -67,7 +70,7 @@ def live_cmd(
             cfg = cfg.with_suffix(suffix)
         session = LiveSession(models, cfg, record=record, lsl_config=lsl_config,
                               keep_frames=False)  # runs for hours: keep counts, not frames
-    except (LiveError, ExperimentError) as e:
+    except (LiveError, ExperimentError, EarlyturnError) as e:
         raise _fail(str(e)) from None
     stop = threading.Event()
     _stop_on_signals(stop)
@@ -79,11 +82,14 @@ def live_cmd(
         if missing:
             console.print(f"[yellow]not found yet (dropped until they appear):[/yellow] "
                           f"{', '.join(missing)}")
-        console.print(f"publishing {cfg.output_name!r} at 20 Hz for sensors "
+        rate = float(getattr(session.model, "frame_rate_", 20.0) or 20.0)
+        console.print(f"publishing {cfg.output_name!r} at {rate:g} frames/s for sensors "
                       f"{session.sensors}; Ctrl-C to stop")
+        every = max(1, int(round(rate)))
 
         def status(f: object) -> None:
-            if not quiet and f.index % 20 == 0:  # type: ignore[attr-defined]
+            trig = getattr(f, "trigger", 0)
+            if not quiet and (f.index % every == 0 or trig):  # type: ignore[attr-defined]
                 console.print(repr(f))
 
         summary = session.run(duration=duration, stop=stop, on_frame=status)

@@ -1,12 +1,15 @@
-"""Live fusion over Lab Streaming Layer: sensor streams in, one belief per 20 Hz frame out.
+"""Live fusion over Lab Streaming Layer: sensor streams in, one belief per frame out.
 
 ``earlyturn live --models DIR`` is the operating-room component of the paper's
-system (Zhou & Wachs, section III): it resolves one LSL inlet per device stream
-of the three sensors (:data:`~earlyturn.data.channels.STREAMS`), cuts 20 Hz
-frames *by timestamp* with the recordings' own :class:`~earlyturn.data.framing.FrameAligner`
-(so that live equals replay), runs the streaming ``step`` of every feature
-pipeline, every per-sensor LSTM and the fusion, and publishes one sample per
-frame on an LSL outlet that the robot reads. The user's page, with the emission
+system (Zhou & Wachs, section III): it resolves one LSL inlet per stream of the
+model's sensors, cuts frames at the model's frame rate *by timestamp* with the
+recordings' own :class:`~earlyturn.data.framing.FrameAligner` (so that live
+equals replay), runs the model's per-frame step and publishes one sample per
+frame on an LSL outlet that the robot reads. The model is a continuous
+detector (:class:`~earlyturn.continuous.ContinuousFusion`, any sensors and
+frame rate, its act-now trigger on the outlet) or the paper's segment fusion
+model (its three sensors' device streams, :data:`~earlyturn.data.channels.STREAMS`,
+20 Hz). The user's page, with the emission
 (latency and lateness) policy, is ``docs/live.md``.
 
 The modules, each importing only those above it:
@@ -32,10 +35,13 @@ import X`` keeps working; ``earlyturn.live_sim`` is a deprecated alias of
 from earlyturn.live.config import OUTPUT_NAME, LiveConfig, LiveError, StreamSelector
 from earlyturn.live.engine import (
     FUTURE_HORIZON,
+    REQUEST,
     SLOW_LOOKAHEAD,
     LiveFrame,
     LiveFusion,
+    load_model,
     lookahead,
+    model_streams,
     output_labels,
 )
 from earlyturn.live.lsl import (
@@ -49,8 +55,10 @@ from earlyturn.live.lsl import (
 from earlyturn.live.session import LiveSession, LiveSummary, iter_frames
 from earlyturn.live.sim import (
     DEFAULT_CHUNKS,
+    FramedPlayback,
     SimLog,
     StreamSim,
+    framed_playback,
     load_for_streaming,
     stream_recording,
 )
@@ -63,4 +71,6 @@ __all__ = [
     "SIM_DESC", "SLOW_LOOKAHEAD", "lookahead", "unique_suffix", "iter_frames",
     # earlyturn.live_sim's
     "SimLog", "DEFAULT_CHUNKS", "load_for_streaming", "stream_recording", "StreamSim",
+    # the one engine for continuous detectors (issue 13)
+    "REQUEST", "load_model", "model_streams", "FramedPlayback", "framed_playback",
 ]

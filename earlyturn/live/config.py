@@ -54,6 +54,10 @@ class StreamSelector:
         The stream's labels of the spec's channels, in spec order, when the
         device names them otherwise (e.g. ``"EEG.AF3"`` for ``"AF3"``).
         Default: the spec's labels.
+    layout : StreamSpec, optional
+        The stream's layout when it is not one of the paper's device streams
+        (a continuous model's per-sensor stream,
+        :func:`earlyturn.live.engine.model_streams`); ``stream`` is then its name.
     """
 
     stream: str
@@ -61,18 +65,23 @@ class StreamSelector:
     type: str | None = None
     source_id: str | None = None
     labels: tuple[str, ...] | None = None
+    layout: StreamSpec | None = field(default=None, compare=False, repr=False)
 
     def __post_init__(self) -> None:
-        if self.stream not in STREAMS:
+        if self.layout is not None:
+            if not isinstance(self.layout, StreamSpec) or self.layout.name != self.stream:
+                raise LiveError(f"The layout parameter of StreamSelector({self.stream!r}) must "
+                                f"be the StreamSpec named {self.stream!r}; got {self.layout!r}.")
+        elif self.stream not in STREAMS:
             raise LiveError(f"The stream parameter of StreamSelector must be one of "
                             f"{list(STREAM_ORDER)}; got {self.stream!r} instead.")
         if self.labels is not None:
             labels = tuple(str(x) for x in self.labels)
-            n = STREAMS[self.stream].channel_count
+            n = self.spec.channel_count
             if len(labels) != n:
                 raise LiveError(f"The labels parameter of StreamSelector({self.stream!r}) must "
                                 f"name {n} channels (one per spec channel "
-                                f"{STREAMS[self.stream].labels}); got {len(labels)} instead.")
+                                f"{self.spec.labels}); got {len(labels)} instead.")
             object.__setattr__(self, "labels", labels)
         for k in ("name", "type", "source_id"):
             v = getattr(self, k)
@@ -82,7 +91,7 @@ class StreamSelector:
 
     @property
     def spec(self) -> StreamSpec:
-        return STREAMS[self.stream]
+        return self.layout if self.layout is not None else STREAMS[self.stream]
 
     @property
     def wanted(self) -> tuple[str, ...]:
@@ -134,6 +143,10 @@ class LiveConfig:
     output_name, output_source_id : str
         The belief outlet. ``output_source_id`` default: ``output_name`` plus
         the host name.
+    name_suffix : str
+        Appended to the name of every stream that is found by its own name:
+        set by :meth:`with_suffix` (the simulator's ``--suffix``); it is how a
+        continuous model's per-sensor streams are found (named by the sensor).
     streams : mapping of str to StreamSelector
         Per spec stream, how to find it; missing entries resolve by the spec's name.
 
@@ -157,6 +170,7 @@ class LiveConfig:
     output_name: str = OUTPUT_NAME
     output_source_id: str | None = None
     streams: Mapping[str, StreamSelector] = field(default_factory=dict)
+    name_suffix: str = ""
 
     def __post_init__(self) -> None:
         for k in ("timeout", "grace", "resolve_timeout"):
@@ -225,4 +239,4 @@ class LiveConfig:
         """Every stream resolved by ``spec name + suffix`` (the simulator's ``--suffix``)."""
         sels = {n: replace(self.selector(n), name=(self.selector(n).name or n) + suffix)
                 for n in STREAM_ORDER}
-        return replace(self, streams=sels)
+        return replace(self, streams=sels, name_suffix=self.name_suffix + suffix)

@@ -25,8 +25,8 @@ from typing import Any
 import numpy as np
 
 from earlyturn.data.channels import STREAM_ORDER, STREAMS
-from earlyturn.live.config import LiveConfig, LiveError
-from earlyturn.live.engine import LiveFrame, LiveFusion, frame_row, output_labels
+from earlyturn.live.config import LiveConfig, LiveError, StreamSelector
+from earlyturn.live.engine import LiveFrame, LiveFusion, is_continuous, load_model, model_streams
 from earlyturn.live.lsl import DeviceInlet, import_pylsl, open_outlet, resolve, sim_session
 
 __all__ = ["LiveSession", "LiveSummary", "iter_frames"]
@@ -79,8 +79,10 @@ class LiveSession:
 
     Parameters
     ----------
-    models : path or FusionModel
-        The saved models (``earlyturn run`` writes ``OUT/models/fusion``).
+    models : path, ContinuousFusion or FusionModel
+        The model the engine hosts (:class:`LiveFusion`): a continuous
+        detector (``ContinuousFusion.save``'s directory or file) or a segment
+        fusion model (``earlyturn run`` writes ``OUT/models/fusion``).
     config : LiveConfig, optional
     record : path, optional
         Write what was received and what was decided to this XDF file (and an
@@ -104,18 +106,25 @@ class LiveSession:
     def __init__(self, models: Any, config: LiveConfig | None = None, *,
                  record: str | os.PathLike | None = None,
                  lsl_config: str | os.PathLike | None = None, keep_frames: bool = True) -> None:
-        from earlyturn.models import load_fusion_model
-
         self.pylsl = import_pylsl(lsl_config)
-        self.model = load_fusion_model(models) if isinstance(models, str | os.PathLike) \
-            else models
+        self.model = load_model(models) if isinstance(models, str | os.PathLike) else models
         self.config = config or LiveConfig()
         self.record = None if record is None else Path(record)
         self.keep_frames = keep_frames
-        self.sensors = list(self.model.sensors_)
-        self.hypothesis = [str(h) for h in self.model.frame_][-1]
-        self.streams = tuple(n for n in STREAM_ORDER if STREAMS[n].sensor in self.sensors)
-        self._inlets = {n: DeviceInlet(self.config.selector(n)) for n in self.streams}
+        self.continuous = is_continuous(self.model)
+        if self.continuous:
+            m = self.model
+            m._require_fitted("LiveSession")
+            specs, _ = model_streams(m.channels_, m.sensors_, m.frame_rate_)
+            self.sensors = list(dict.fromkeys(m.sensors_))
+            self.hypothesis = "request"
+        else:
+            self.sensors = list(self.model.sensors_)
+            self.hypothesis = [str(h) for h in self.model.frame_][-1]
+            specs = [STREAMS[n] for n in STREAM_ORDER if STREAMS[n].sensor in self.sensors]
+        self.specs = {sp.name: sp for sp in specs}
+        self.streams = tuple(self.specs)
+        self._inlets = {n: DeviceInlet(self._selector(n)) for n in self.streams}
         # what went into frames, per stream, for the record: stamps and values
         self._kept: dict[str, tuple[list[np.ndarray], list[np.ndarray]]] = {
             n: ([], []) for n in self.streams}
@@ -133,6 +142,13 @@ class LiveSession:
         found = [n for n, i in self._inlets.items() if i.inlet is not None]
         return (f"LiveSession(sensors={self.sensors}, streams found {len(found)}/"
                 f"{len(self.streams)}, output={self.config.output_name!r})")
+
+    def _selector(self, name: str) -> StreamSelector:
+        if name in STREAMS and self.specs[name] is STREAMS[name]:
+            return self.config.selector(name)
+        # a stream of a continuous model's own sensors (earlyturn.live.engine.model_streams),
+        # found by its sensor's name plus the suffix of --suffix
+        return StreamSelector(name, name=name + self.config.name_suffix, layout=self.specs[name])
 
     # -- resolution -------------------------------------------------------------------------
     def _open(self, name: str, info: Any) -> None:
@@ -173,15 +189,18 @@ class LiveSession:
 
     def _make_outlet(self) -> None:
         pylsl = self.pylsl
-        labels = output_labels(self.sensors, self.hypothesis)
+        labels = self.engine.output_labels()
         sid = self.config.output_source_id or f"{self.config.output_name}@{self._host}"
-        units = ["frame" if lab == "frame" else "label" if lab == "decision" else "flag"
-                 if lab.startswith(("present", "connected")) else "probability"
+        units = ["frame" if lab == "frame" else "label" if lab in ("decision", "trigger")
+                 else "flag" if lab.startswith(("present", "connected")) else "probability"
                  for lab in labels]
-        meta = {"hypotheses": ",".join(str(h) for h in self.model.frame_),
+        meta = {"hypotheses": ",".join(self.engine.hypotheses),
                 "frame_rate": repr(self.engine.rate),
                 "session_start": repr(self.engine.start),
                 "window": str(self.engine.window)}
+        if self.continuous:
+            meta["classes"] = ",".join(self.model.classes_)
+            meta["rule"] = repr(self.model.rule_)
         self._outlet = open_outlet(pylsl, self.config.output_name, "Belief", labels, units,
                                    self.engine.rate, pylsl.cf_double64, sid, meta)
 
@@ -277,7 +296,7 @@ class LiveSession:
                 room = None if limit is None else limit - self.engine.n_emitted
                 new = self.engine.poll(now, room)
                 for f in new:
-                    row = frame_row(f, self.sensors, self.hypothesis)
+                    row = self.engine.row(f)
                     self._outlet.push_sample(row, self._local_of(self.engine.start + f.time))
                     n_out += 1
                     if self.keep_frames:
@@ -348,7 +367,7 @@ class LiveSession:
         e = self.engine
         streams = []
         for name, slot in self._inlets.items():
-            spec = STREAMS[name]
+            spec = self.specs[name]
             kept_ts, kept_vals = self._kept[name]
             ts = np.concatenate(kept_ts) if kept_ts else np.zeros(0)
             vals = np.concatenate(kept_vals) if kept_vals else np.zeros(
@@ -356,7 +375,7 @@ class LiveSession:
             streams.append(XDFStream(spec.name, spec.type, spec.srate, spec.labels, ts, vals,
                                      units=tuple(spec.channel_units),
                                      source_id=slot.source_id or spec.name))
-        labels = output_labels(self.sensors, self.hypothesis)
+        labels = e.output_labels()
         streams.append(XDFStream(self.config.output_name, "Belief", e.rate, labels,
                                  np.asarray(self._out_ts, dtype=np.float64),
                                  np.asarray(self._out_rows, dtype=np.float64).reshape(

@@ -28,6 +28,16 @@ sensor's outlets are also closed when its dropout begins and opened again, with
 the same source ids, when it ends (a device that goes away and comes back);
 with ``mode="stall"`` they stay open and just go quiet.
 
+Recordings files
+----------------
+A recording of a recordings ``.npz`` (``earlyturn detect``'s input, any
+sensors and frame rate) plays through :func:`framed_playback`: one stream per
+sensor, named by the sensor, carrying its channels, one sample per frame
+stamped in the middle of its frame, the layout that
+:func:`earlyturn.live.engine.model_streams` gives a continuous detector fitted
+on that file. Dropout SPECs then name that file's sensors and count frames at
+its frame rate.
+
 Faults
 ------
 ``play(faults=...)`` takes a callable that :meth:`StreamSim.play` asks before
@@ -53,7 +63,8 @@ from evidence.files import atomic_write
 from earlyturn.live.config import LiveError
 from earlyturn.live.lsl import SIM_DESC, import_pylsl
 
-__all__ = ["SimLog", "DEFAULT_CHUNKS", "load_for_streaming", "stream_recording", "StreamSim"]
+__all__ = ["SimLog", "DEFAULT_CHUNKS", "load_for_streaming", "stream_recording", "StreamSim",
+           "FramedPlayback", "framed_playback"]
 
 #: Samples per push of each device stream (others: 1).
 DEFAULT_CHUNKS: dict[str, int] = {"Myo-EMG": 2}
@@ -131,6 +142,73 @@ def load_for_streaming(source: str | os.PathLike, subject: str | None = None) ->
     return read_recording(p, allow_missing=True)
 
 
+@dataclass
+class FramedPlayback:
+    """One recording of a recordings file as streams, for :class:`StreamSim`.
+
+    Attributes
+    ----------
+    streams : dict of str to XDFStream
+        One per sensor (named by it), its channels, one sample per frame.
+    start, duration : float
+        0, and the recording's frames over the frame rate (seconds).
+    frame_rate : float
+    sensor_of : dict of str to str
+        Stream -> sensor (the stream's own name).
+    name : str
+        The recording's name in the file.
+    """
+
+    streams: dict[str, Any]
+    start: float
+    duration: float
+    frame_rate: float
+    sensor_of: dict[str, str]
+    name: str
+
+    def __repr__(self) -> str:
+        return (f"FramedPlayback({self.name!r}, {self.duration:.1f} s at {self.frame_rate:g} "
+                f"frames/s, streams={list(self.streams)})")
+
+
+def framed_playback(recordings: Any, name: str | None = None) -> FramedPlayback:
+    """The recording ``name`` (default: the only one) of a :class:`FramedRecordings` (or the
+    path of a recordings ``.npz``) as one stream per sensor (module docstring).
+
+    Raises
+    ------
+    LiveError
+        Several recordings and no ``name``, or a name not in the file.
+    """
+    from earlyturn.data.recordings_npz import FramedRecordings, load_recordings
+    from earlyturn.data.xdf import XDFStream
+
+    recs = recordings if isinstance(recordings, FramedRecordings) else load_recordings(recordings)
+    if name is None:
+        if recs.n_recordings != 1:
+            raise LiveError(f"The recordings {recs.path or ''} hold {recs.n_recordings} "
+                            f"recordings; name the one to play")
+        row = 0
+    else:
+        hits = np.flatnonzero(recs.recording == name)
+        if not hits.size:
+            raise LiveError(f"The recordings {recs.path or ''} have no recording {name!r}")
+        row = int(hits[0])
+    T, rate = int(recs.lengths[row]), float(recs.frame_rate)
+    x = recs.frames(row)[:T]
+    stamps = (np.arange(T) + 0.5) / rate
+    streams, sensor_of = {}, {}
+    sens = [str(v) for v in recs.sensors]
+    for sensor in dict.fromkeys(sens):
+        cols = [c for c, v in enumerate(sens) if v == sensor]
+        labels = tuple(str(recs.channels[c]) for c in cols)
+        streams[sensor] = XDFStream(sensor, "Frames", rate, labels, stamps,
+                                    np.ascontiguousarray(x[:, cols], dtype=np.float32),
+                                    source_id=sensor)
+        sensor_of[sensor] = sensor
+    return FramedPlayback(streams, 0.0, T / rate, rate, sensor_of, str(recs.recording[row]))
+
+
 def _chunks(ts: np.ndarray, n: int) -> list[slice]:
     return [slice(i, min(i + n, len(ts))) for i in range(0, len(ts), n)]
 
@@ -182,8 +260,17 @@ class StreamSim:
         self.speed, self.mode, self.loop, self.suffix = float(speed), mode, bool(loop), suffix
         self.lead = float(lead)
         self.chunks = dict(DEFAULT_CHUNKS if chunks is None else chunks)
+        # a recording of the paper's streams counts dropout frames at 20 Hz on its sensors; a
+        # FramedPlayback at its own frame rate on its own sensors
+        self.frame_rate = float(getattr(recording, "frame_rate", 20.0))
+        sensor_of = getattr(recording, "sensor_of", None)
+        self.sensor_of = dict(sensor_of) if sensor_of is not None else {
+            n: STREAMS[n].sensor for n in recording.streams}
+        self.sensors = (tuple(dict.fromkeys(self.sensor_of.values())) if sensor_of is not None
+                        else SENSORS)
         try:
-            self.schedule = parse_dropout(dropout, frame_rate=20.0, sensors=SENSORS, seed=seed)
+            self.schedule = parse_dropout(dropout, frame_rate=self.frame_rate,
+                                          sensors=self.sensors, seed=seed)
         except ReplayError as exc:
             raise LiveError(str(exc).replace("earlyturn replay", "earlyturn stream-sim")) from None
         self.has_dropout = bool(dropout)
@@ -198,7 +285,13 @@ class StreamSim:
 
     def _info(self, name: str) -> Any:
         pylsl = self.pylsl
-        spec, s = STREAMS[name], self.recording.streams[name]
+        s = self.recording.streams[name]
+        spec = STREAMS.get(name)
+        if spec is None:   # a FramedPlayback's stream: its own header
+            from earlyturn.data.channels import StreamSpec
+
+            spec = StreamSpec(s.name, self.sensor_of[name], s.type, float(s.srate),
+                              tuple(s.labels), ("motion",) * len(s.labels), "")
         info = pylsl.StreamInfo(spec.name + self.suffix, spec.type, spec.channel_count,
                                 spec.srate, pylsl.cf_float32,
                                 f"earlyturn-sim:{spec.name}{self.suffix}")
@@ -269,10 +362,11 @@ class StreamSim:
                 idx = order[sl]
                 rows.append((float(rel[idx].max()), j, idx))
         rows.sort(key=lambda r: (r[0], r[1]))
-        n_frames = int(np.ceil(rec.duration * 20.0)) + 1
-        mask = (self.schedule.mask(n_frames, list(SENSORS)) if self.has_dropout
-                else np.zeros((n_frames, len(SENSORS)), bool))
-        sens_col = {n: SENSORS.index(STREAMS[n].sensor) for n in self.names}
+        rate = self.frame_rate
+        n_frames = int(np.ceil(rec.duration * rate)) + 1
+        mask = (self.schedule.mask(n_frames, list(self.sensors)) if self.has_dropout
+                else np.zeros((n_frames, len(self.sensors)), bool))
+        sens_col = {n: list(self.sensors).index(self.sensor_of[n]) for n in self.names}
         log_s, log_f, log_l, log_p = [], [], [], []
         events: list[tuple[float, str, str]] = []
         withheld = 0
@@ -290,7 +384,7 @@ class StreamSim:
                 name = self.names[j]
                 s = rec.streams[name]
                 rel = s.timestamps[idx] - rec.start
-                fr = np.clip(np.floor(rel * 20.0).astype(np.int64), 0, n_frames - 1)
+                fr = np.clip(np.floor(rel * rate).astype(np.int64), 0, n_frames - 1)
                 gone = mask[fr, sens_col[name]]
                 due = t0 + t_sess / speed
                 wait = due - pylsl.local_clock()
