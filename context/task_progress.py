@@ -18,6 +18,13 @@ passes the true lengths (``Fusion.run(..., lengths=L)``); with
 length of the training data, about 2 s = 40 frames in the paper), which is
 what a stream can do, and never reads the true lengths.
 
+Any number of classes. On a frame of k hypotheses whose first is the
+background (no event, e.g. ``operating``), the intention that grows is "some
+event is coming", not one class: the growing mass goes to the *set* of the
+non-background hypotheses and the rest to the background, and the context
+says nothing about which event it is (``hypothesis`` names the set). On the
+paper's two-hypothesis frame the set is ``{requesting}``, the same numbers.
+
 This module is a source only; it knows nothing of sensors or of the fusion.
 """
 
@@ -37,8 +44,35 @@ def _paper_frame() -> Any:
     return Frame(["operating", "requesting"])
 
 
+def _hypothesis_bits(frame: Any, hypothesis: Any) -> int:
+    """The bitmask of the set that gains mass (see ``hypothesis`` of :class:`TaskProgress`)."""
+    names = list(frame)
+    if hypothesis is None:
+        if "requesting" in names:
+            return 1 << names.index("requesting")
+        return frame.full & ~1
+    items = [hypothesis] if isinstance(hypothesis, str) else None
+    if items is None:
+        try:
+            items = list(hypothesis)
+        except TypeError:
+            items = [hypothesis]
+    bad = [h for h in items if not isinstance(h, str) or h not in names]
+    if bad or not items:
+        raise ValueError(f"The 'hypothesis' parameter of TaskProgress must be one of {names}, a "
+                         f"non-empty set of them, or None (the non-background hypotheses). Got "
+                         f"{hypothesis!r} instead" + (f" ({bad} not in the frame)." if bad else "."))
+    bits = 0
+    for h in items:
+        bits |= 1 << names.index(h)
+    if bits == frame.full:
+        raise ValueError(f"The 'hypothesis' parameter of TaskProgress must leave a complement: "
+                         f"got every hypothesis of the frame {names} ({hypothesis!r}).")
+    return bits
+
+
 class TaskProgress(EvidenceSource):
-    """The task-progress context mass ``m({h}) = a + slope·min(t/L, 1)``, the rest on the complement.
+    """The task-progress context mass ``m(H) = a + slope·min(t/L, 1)``, the rest on the complement.
 
     Parameters
     ----------
@@ -50,9 +84,12 @@ class TaskProgress(EvidenceSource):
     slope : float, default 0.2
         The paper's ``step`` (renamed, because :meth:`step` is the streaming
         method): the mass gained over the whole action.
-    hypothesis : str, default "requesting"
-        The hypothesis that gains mass; the complement (every other
-        hypothesis, ``{operating}`` on the paper's frame) gets the rest.
+    hypothesis : str or sequence of str, optional
+        The hypothesis, or the set ``H`` of hypotheses, that gains mass; the
+        complement (every other hypothesis, ``{operating}`` on the paper's
+        frame) gets the rest. None (default): ``"requesting"`` on a frame that
+        has it (the paper), else every hypothesis but the first, the
+        background (a frame of k classes: "an event is coming").
     expected_length : float, optional
         L to use instead of the true segment lengths (streams). None: the
         true lengths from :class:`~evidence.FusionState` (the paper; leaks L).
@@ -86,17 +123,15 @@ class TaskProgress(EvidenceSource):
     needs_input = False
 
     def __init__(self, name: str = "context", frame: Any = None, *, a: float = 0.4,
-                 slope: float = 0.2, hypothesis: str = "requesting",
+                 slope: float = 0.2, hypothesis: str | Any = None,
                  expected_length: float | None = None) -> None:
         frame = _paper_frame() if frame is None else frame
         from evidence import Frame
         if not isinstance(frame, Frame):
             raise TypeError(f"The 'frame' parameter of TaskProgress must be an evidence.Frame. Got {frame!r}.")
-        if hypothesis not in frame:
-            raise ValueError(f"The 'hypothesis' parameter of TaskProgress must be one of {list(frame)}. "
-                             f"Got {hypothesis!r} instead.")
         if len(frame) < 2:
             raise ValueError(f"TaskProgress needs a frame of at least two hypotheses. Got {frame!r}.")
+        self._bits = _hypothesis_bits(frame, hypothesis)
         for pname, v in (("a", a), ("slope", slope)):
             if isinstance(v, bool) or not isinstance(v, (int, float, np.floating)) or not np.isfinite(v):
                 raise ValueError(f"The {pname!r} parameter of TaskProgress must be a finite number. Got {v!r}.")
@@ -114,7 +149,8 @@ class TaskProgress(EvidenceSource):
         self.frame = frame
         self.a = a
         self.slope = slope
-        self.hypothesis = hypothesis
+        self.hypothesis = (hypothesis if hypothesis is None or isinstance(hypothesis, str)
+                           else tuple(hypothesis))
         self.expected_length = expected_length
 
     # -- the formula ----------------------------------------------------------
@@ -142,7 +178,7 @@ class TaskProgress(EvidenceSource):
         p *= self.slope
         p += self.a
         np.clip(p, 0.0, 1.0, out=p)
-        h = 1 << self.frame.index(self.hypothesis)
+        h = self._bits
         comp = self.frame.full & ~h
         out = np.zeros(p.shape + (self.frame.size,))
         out[..., h] = p

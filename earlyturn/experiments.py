@@ -71,6 +71,11 @@ __all__ = [
     "check_segments",
     "evaluate_configs",
     "pooled_f1",
+    "macro_f1",
+    "f1_per_class",
+    "confusion_matrices",
+    "interval_metrics",
+    "F1_KINDS",
     "scored",
     "summarize",
     "significance",
@@ -233,7 +238,9 @@ def _run_task_limited(segments: Any, task: _Task, first: ModelConfig) -> list[di
         model.config = cfg
         preds = model.predict_scenarios(test, task.taus, scs)
         diag = None
-        if isinstance(model, FusionModel) and cfg.combiner == "learned":
+        if isinstance(model, FusionModel) and cfg.combiner == "learned" and len(model.frame_) == 2:
+            # the diagnostics (coverage of [bel, pl], per-source disagreement) are those of a
+            # binary frame; with k classes the interval decision is reported instead
             from earlyturn.diagnostics import fold_diagnostics
 
             diag = fold_diagnostics(model, test, task.taus, seed=cfg.seed + 7 * task.fold)
@@ -241,7 +248,8 @@ def _run_task_limited(segments: Any, task: _Task, first: ModelConfig) -> list[di
             model.save(save, extra={"test_subject": task.subject, "fold": task.fold,
                                     "trained_on": "all subjects but the test subject"})
         out.append({"config": cfg.name, "fold": task.fold, "subject": task.subject,
-                    "test": task.test, "predictions": preds, "info": model.info_,
+                    "test": task.test, "predictions": preds,
+                    "interval": getattr(model, "interval_", None), "info": model.info_,
                     "fit_seconds": t_fit, "shared_fit": len(task.configs) > 1,
                     "seconds": time.perf_counter() - t0, "diagnostics": diag})
     return out
@@ -374,6 +382,8 @@ def summarize(segments: Any, configs: Sequence[ModelConfig], folds: list[Any],
 
     y = np.asarray(segments.y)
     taus = tuple(float(t) for t in taus)
+    classes = list(segments.hypotheses)
+    k = len(classes)
     out: dict[str, Any] = {}
     chance = None
     for cfg in configs:
@@ -384,26 +394,140 @@ def summarize(segments: Any, configs: Sequence[ModelConfig], folds: list[Any],
             for r in recs:
                 te, tr = np.asarray(r["test"]), np.asarray(folds[r["fold"]].train)
                 pred = np.asarray(r["predictions"][sc])
+                metrics = E.fold_metrics(y[te], scored(y[te], pred), taus)
+                chance_of = {st: E.chance_metrics(y[te], y[tr], taus, strategy=st)
+                             for st in E.CHANCE_STRATEGIES}
+                if k > 2:
+                    _macro_metrics(metrics, chance_of, y[te], y[tr], pred, taus, k)
                 results.append(E.FoldResult(
                     fold=r["fold"], test_group=_jsonable_key(r["subject"]), test_index=te,
-                    y_true=y[te], predictions=pred, scores=None,
-                    metrics=E.fold_metrics(y[te], scored(y[te], pred), taus),
-                    chance={st: E.chance_metrics(y[te], y[tr], taus, strategy=st)
-                            for st in E.CHANCE_STRATEGIES}))
+                    y_true=y[te], predictions=pred, scores=None, metrics=metrics,
+                    chance=chance_of))
             summ = E.summarize(results)
             if chance is None:
                 chance = summ["chance"]
             per_scenario[sc] = _entry(summ, results, recs if sc == "none" else None)
-            per_scenario[sc]["pooled_f1"] = pooled_f1(
-                np.concatenate([fr.y_true for fr in results]),
-                np.concatenate([np.asarray(fr.predictions) for fr in results]))
+            y_all = np.concatenate([fr.y_true for fr in results])
+            p_all = np.concatenate([np.asarray(fr.predictions) for fr in results])
+            per_scenario[sc]["pooled_f1"] = pooled_f1(y_all, p_all, n_classes=k)
+            per_scenario[sc]["f1_kind"] = F1_KINDS[k > 2]
+            if k > 2:
+                per_scenario[sc]["pooled_f1_per_class"] = {
+                    name: vals for name, vals in zip(classes, f1_per_class(y_all, p_all, k),
+                                                     strict=True)}
+                per_scenario[sc]["confusion"] = confusion_matrices(y_all, p_all, k)
+            if sc == "none" and all(r.get("interval") is not None for r in recs):
+                per_scenario[sc]["interval_decision"] = interval_metrics(
+                    y_all, np.concatenate([np.asarray(r["interval"]) for r in recs]))
         diags = [r["diagnostics"] for r in recs if r.get("diagnostics") is not None]
         out[cfg.name] = {"config": cfg, "scenarios": per_scenario,
                          "diagnostics": _pool_diagnostics(diags, taus),
                          "predictions": {r["fold"]: r["predictions"] for r in recs},
+                         "interval": {r["fold"]: r["interval"] for r in recs
+                                      if r.get("interval") is not None},
                          "tests": {r["fold"]: np.asarray(r["test"]) for r in recs}}
     return {"taus": list(taus), "folds": [_jsonable_key(f.test_group) for f in folds],
-            "configs": out, "chance": chance, "wall_seconds": wall_seconds}
+            "configs": out, "chance": chance, "wall_seconds": wall_seconds,
+            "classes": classes, "f1_kind": F1_KINDS[k > 2]}
+
+
+#: What ``f1`` means in a summary: with two classes the F1 of class 1 (the paper's), with
+#: more the macro-averaged F1 (:func:`macro_f1`).
+F1_KINDS = ("f1 of class 1", "macro f1")
+
+
+def f1_per_class(y_true: np.ndarray, predictions: np.ndarray, n_classes: int
+                 ) -> list[list[float | None]]:
+    """F1 of every class at every τ, ``[class][τ]``; None where the class is neither true
+    nor predicted (0/0). A -1 (no decision) is a miss of the true class and a false alarm
+    of none.
+
+    >>> f1_per_class(np.array([0, 1, 2]), np.array([[0], [2], [-1]]), 3)
+    [[1.0], [0.0], [0.0]]
+    """
+    y = np.asarray(y_true)[:, None]
+    p = np.asarray(predictions)
+    out = []
+    for c in range(int(n_classes)):
+        tp = ((p == c) & (y == c)).sum(axis=0)
+        fp = ((p == c) & (y != c)).sum(axis=0)
+        fn = ((p != c) & (y == c)).sum(axis=0)
+        den = 2 * tp + fp + fn
+        out.append([None if d == 0 else float(2 * a / d) for a, d in zip(tp, den, strict=True)])
+    return out
+
+
+def macro_f1(y_true: np.ndarray, predictions: np.ndarray, n_classes: int
+             ) -> list[float | None]:
+    """The macro-averaged F1 at every τ: the mean of the per-class F1 over the classes that
+    are true or predicted there (scikit-learn's ``f1_score(average="macro")`` with its
+    default labels, a -1 being a label of its own that is never right).
+
+    >>> macro_f1(np.array([0, 1, 2]), np.array([[0], [2], [-1]]), 3)
+    [0.3333333333333333]
+    """
+    per = f1_per_class(y_true, predictions, n_classes)
+    out: list[float | None] = []
+    for j in range(np.asarray(predictions).shape[1]):
+        vals = [row[j] for row in per if row[j] is not None]
+        out.append(float(np.mean(vals)) if vals else None)
+    return out
+
+
+def _macro_metrics(metrics: dict[str, Any], chance: dict[str, Any], y_test: np.ndarray,
+                   y_train: np.ndarray, pred: np.ndarray, taus: Sequence[float], k: int) -> None:
+    """Replace the F1 of class 1 of one fold's metrics and chance baselines by the macro F1.
+
+    The chance macro F1 is the mean over the test fold's classes of the exact expected F1 of
+    each class (:func:`predictors.evaluation.chance_metrics` with that class as positive).
+    """
+    from predictors import evaluation as E
+
+    metrics["f1"] = macro_f1(y_test, pred, k)
+    metrics["f1_per_class"] = f1_per_class(y_test, pred, k)
+    present = np.unique(y_test).tolist()
+    for st in chance:
+        per = [E.chance_metrics(y_test, y_train, taus, strategy=st, positive=int(c))["f1"]
+               for c in present]
+        chance[st]["f1"] = [None if any(v[j] is None for v in per)
+                            else float(np.mean([v[j] for v in per])) for j in range(len(taus))]
+
+
+def confusion_matrices(y_true: np.ndarray, predictions: np.ndarray, n_classes: int
+                       ) -> list[list[list[int]]]:
+    """Counts ``[τ][true class][predicted]``, the last column no decision (-1).
+
+    >>> confusion_matrices(np.array([0, 1]), np.array([[0], [-1]]), 2)
+    [[[1, 0, 0], [0, 0, 1]]]
+    """
+    y = np.asarray(y_true)
+    p = np.asarray(predictions)
+    k = int(n_classes)
+    out = []
+    for j in range(p.shape[1]):
+        col = np.where(p[:, j] < 0, k, p[:, j])
+        m = np.zeros((k, k + 1), dtype=np.int64)
+        np.add.at(m, (y, col), 1)
+        out.append(m.tolist())
+    return out
+
+
+def interval_metrics(y_true: np.ndarray, interval: np.ndarray) -> dict[str, list[float | None]]:
+    """The set-valued decision (:func:`earlyturn.models.interval_decisions`) over all folds:
+    per τ the fraction of segments decided (``coverage``; the rest abstained) and the
+    accuracy on the decided ones (``accuracy_decided``, None where none was decided).
+
+    >>> interval_metrics(np.array([1, 0, 1]), np.array([[1, -1], [1, 0], [-1, 1]]))
+    {'coverage': [0.6666666666666666, 0.6666666666666666], 'accuracy_decided': [0.5, 1.0]}
+    """
+    y = np.asarray(y_true)[:, None]
+    iv = np.asarray(interval)
+    decided = iv >= 0
+    n = decided.sum(axis=0)
+    right = ((iv == y) & decided).sum(axis=0)
+    return {"coverage": [float(v) for v in decided.mean(axis=0)],
+            "accuracy_decided": [None if d == 0 else float(r / d)
+                                 for r, d in zip(right, n, strict=True)]}
 
 
 def scored(y_true: np.ndarray, predictions: np.ndarray) -> np.ndarray:
@@ -423,14 +547,18 @@ def scored(y_true: np.ndarray, predictions: np.ndarray) -> np.ndarray:
     return np.where(pred < 0, (y[:, None] + 1) % k, pred)
 
 
-def pooled_f1(y_true: np.ndarray, predictions: np.ndarray) -> list[float | None]:
-    """F1 of class 1 at every τ over all segments of all folds (a -1 counts as wrong).
+def pooled_f1(y_true: np.ndarray, predictions: np.ndarray, n_classes: int = 2
+              ) -> list[float | None]:
+    """F1 at every τ over all segments of all folds (a -1 counts as wrong): of class 1 with
+    two classes, the macro F1 (:func:`macro_f1`) with more.
 
     >>> pooled_f1(np.array([1, 1, 0]), np.array([[1, -1], [0, 1], [1, 0]]))
     [0.5, 0.6666666666666666]
     """
     from predictors.evaluation import f1_at_taus
 
+    if n_classes > 2:
+        return macro_f1(y_true, predictions, n_classes)
     y = np.asarray(y_true)
     f1 = f1_at_taus(y, scored(y, predictions))
     return [None if not np.isfinite(v) else float(v) for v in f1]
@@ -461,6 +589,8 @@ def _entry(summ: dict[str, Any], results: list[Any], recs: list[dict[str, Any]] 
                "accuracy": m["accuracy"], "pof": m["pof"], "poc": m["poc"],
                "earliness": m["early"]["earliness"], "harmonic_mean": m["early"]["hm"],
                "pof_by_class": m["pof_by_class"], "poc_by_class": m["poc_by_class"]}
+        if "f1_per_class" in m:
+            row["f1_per_class"] = m["f1_per_class"]
         if recs is not None:
             row["info"] = recs[k]["info"]
             row["fit_seconds"] = recs[k]["fit_seconds"]

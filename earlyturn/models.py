@@ -65,9 +65,11 @@ __all__ = [
     "FusionModel",
     "load_fusion_model",
     "frame_for",
+    "event_hypotheses",
     "prefix_positions",
     "at_taus",
     "decisions",
+    "interval_decisions",
 ]
 
 #: The application's frame: label 0 is operating, label 1 is requesting.
@@ -85,18 +87,30 @@ class ExperimentError(EarlyturnError):
 # helpers over the other parts (kept in one place, so the contracts show)
 # ---------------------------------------------------------------------------------------
 
-def frame_for(classes: Iterable[int]) -> Any:
-    """The frame of discernment for class labels ``0 .. K-1``.
+def frame_for(classes: Iterable[int] | Any) -> Any:
+    """The frame of discernment of a segments file, or of class labels ``0 .. K-1``.
 
-    Binary labels get the application's ``Frame(["operating", "requesting"])``;
-    other label sets get ``class_0 .. class_{K-1}``.
+    A :class:`~predictors.segments.Segments` gets ``Frame(segments.hypotheses)``:
+    its ``classes`` key, else the paper's two (label 0 operating, 1
+    requesting), else ``class_0 .. class_{K-1}``. Labels alone: binary labels
+    get the application's ``Frame(["operating", "requesting"])``; other label
+    sets get ``class_0 .. class_{K-1}``.
     """
     from evidence import Frame
 
+    names = getattr(classes, "hypotheses", None)
+    if names is not None:
+        return Frame(list(names))
     k = int(max(classes)) + 1
     if k <= 2:
         return Frame(list(APP_HYPOTHESES))
     return Frame([f"class_{i}" for i in range(k)])
+
+
+def event_hypotheses(frame: Any) -> tuple[str, ...]:
+    """The hypotheses of a frame but its first, the background: what the task-progress
+    context puts its growing mass on (``('requesting',)`` on the paper's frame)."""
+    return tuple(frame)[1:]
 
 
 def prefix_positions(lengths: np.ndarray, taus: Sequence[float]) -> np.ndarray:
@@ -319,7 +333,7 @@ class LSTMModel(_Model):
 
     def fit(self, train: Any) -> LSTMModel:
         cfg = self.config
-        self.frame_ = frame_for(train.y)
+        self.frame_ = frame_for(train)
         self.pipeline_ = _pipeline(cfg, None)
         feats = _fit_pipeline(self.pipeline_, train, self.everything)
         self.source_ = _lstm_source(cfg, "lstm", self.frame_, cfg.seed)
@@ -363,7 +377,7 @@ class PrefixModel(_Model):
         from predictors.prefix_stats import PrefixStatsSource
 
         cfg = self.config
-        self.frame_ = frame_for(train.y)
+        self.frame_ = frame_for(train)
         self.source_ = PrefixStatsSource(cfg.kind, self.frame_, model=cfg.kind, seed=cfg.seed)
         self.source_.fit(np.asarray(train.X, dtype=np.float64), np.asarray(train.y),
                          lengths=np.asarray(train.lengths), groups=np.asarray(train.subject))
@@ -480,7 +494,7 @@ class DTWModel(_Model):
         from predictors.dtw_source import DTWSource
 
         cfg = self.config
-        self.frame_ = frame_for(train.y)
+        self.frame_ = frame_for(train)
         self.pipeline_ = _pipeline(cfg, None)
         feats = _fit_pipeline(self.pipeline_, train, self.everything)
         y = np.asarray(train.y)
@@ -535,7 +549,7 @@ class FusionModel(_Model):
 
     def fit(self, train: Any) -> FusionModel:
         cfg = self.config
-        self.frame_ = frame_for(train.y)
+        self.frame_ = frame_for(train)
         available = list(train.sensor_names)
         sensors = list(cfg.sources) if cfg.sources is not None else available
         unknown = [s for s in sensors if s not in available]
@@ -616,7 +630,8 @@ class FusionModel(_Model):
             from context.task_progress import TaskProgress
 
             sources.append(TaskProgress("context", self.frame_, a=cfg.context.a,
-                                        slope=cfg.context.step, expected_length=expected_length))
+                                        slope=cfg.context.step, expected_length=expected_length,
+                                        hypothesis=event_hypotheses(self.frame_)))
         if cfg.prev.enabled:
             from context.recursion import TemporalRecursion
 
@@ -660,6 +675,13 @@ class FusionModel(_Model):
         return fusion.run(self.features(test), dropout=mask, lengths=np.asarray(test.lengths))
 
     def predict_frames(self, test: Any, scenario: str = "none") -> np.ndarray:
+        return self._frames(test, scenario)[0]
+
+    def _frames(self, test: Any, scenario: str = "none", interval: bool = False
+                ) -> tuple[np.ndarray, np.ndarray | None]:
+        """Per-frame labels ``(N, L_max)`` (-1 in the padding), and with ``interval`` the
+        set-valued decision of the same fused masses (:func:`interval_decisions`; None for
+        ``only:<sensor>``)."""
         sc = Scenario.parse(scenario)
         pad = _padding_mask(test.lengths, int(test.X.shape[1]))
         if sc.kind == "only":
@@ -670,18 +692,18 @@ class FusionModel(_Model):
             feats = _transform(pipe, test.select_sensor(sc.arg))
             p = np.asarray(src.predict_proba(feats, np.asarray(test.lengths)))
             lab = np.argmax(np.nan_to_num(p, nan=-1.0), axis=-1)
-            return np.where(pad, -1, lab)
+            return np.where(pad, -1, lab), None
         if self.config.combiner == "learned":
             fused, _ = self.learned(test, scenario)
             from evidence import Mass
 
-            lab = decisions(Mass(self.frame_, fused, validate=False))
-            return np.where(pad, -1, lab)
-        if self.config.combiner == "late_average":
-            return np.where(pad, -1, self._late_average(test, scenario))
-        trace = self.run(test, scenario)
-        lab = decisions(trace.fused)
-        return np.where(pad, -1, lab)
+            mass = Mass(self.frame_, fused, validate=False)
+        elif self.config.combiner == "late_average":
+            mass = self._late_average_mass(test, scenario)
+        else:
+            mass = self.run(test, scenario).fused
+        lab = np.where(pad, -1, decisions(mass))
+        return lab, (np.where(pad, -1, interval_decisions(mass)) if interval else None)
 
     # -- the learned fusion and the late average -------------------------------------------
     def ensure_stack(self) -> Any:
@@ -706,6 +728,11 @@ class FusionModel(_Model):
 
     def _late_average(self, test: Any, scenario: str) -> np.ndarray:
         """Arg-max of the mean probability vector of the sensors present (-1: none present)."""
+        return decisions(self._late_average_mass(test, scenario))
+
+    def _late_average_mass(self, test: Any, scenario: str) -> Any:
+        """The mean of the present sensors' probability vectors over the k classes, as a
+        Bayesian mass ``(N, L_max, 2**k)``; vacuous where no sensor is present."""
         smask = self.sensor_mask(test, scenario)
         feats = self.features(test)
         total, count = None, np.zeros(smask.shape[:2])
@@ -724,12 +751,20 @@ class FusionModel(_Model):
         values = np.zeros(total.shape[:-1] + (1 << n,))
         values[..., 1 << np.arange(n)] = total / np.maximum(count, 1)[..., None]
         values[..., -1] = np.where(count == 0, 1.0, values[..., -1])
-        return decisions(Mass(self.frame_, values, validate=False))
+        return Mass(self.frame_, values, validate=False)
 
     def predict_scenarios(self, test: Any, taus: Sequence[float],
                           scenarios: Sequence[str] = ("none",)) -> dict[str, np.ndarray]:
-        return {sc: at_taus(self.predict_frames(test, sc), test.lengths, taus)
-                for sc in scenarios}
+        """Labels at every τ per scenario; the set-valued decision of scenario ``none``, from
+        the same fused masses, is kept in :attr:`interval_` ``(N, n_taus)`` (-1: abstained)."""
+        out = {}
+        self.interval_: np.ndarray | None = None
+        for sc in scenarios:
+            lab, iv = self._frames(test, sc, interval=sc == "none")
+            out[sc] = at_taus(lab, test.lengths, taus)
+            if iv is not None:
+                self.interval_ = at_taus(iv, test.lengths, taus)
+        return out
 
     # -- persistence (for replay) -------------------------------------------------------
     def save(self, directory: str | Path, extra: dict[str, Any] | None = None) -> Path:
@@ -847,6 +882,20 @@ def decisions(mass: Any) -> np.ndarray:
     from evidence import decide
 
     return np.asarray(decide(mass, method="pignistic"), dtype=np.int64)
+
+
+def interval_decisions(mass: Any) -> np.ndarray:
+    """The set-valued decision with abstention: :func:`evidence.decide` by interval dominance.
+
+    A hypothesis is chosen where it alone is not dominated (no other has a
+    belief above its plausibility); where two or more remain the decision is
+    -1: the evidence narrows the answer to a set but does not settle it. The
+    experiments report its coverage (the fraction decided) and its accuracy
+    on the decided segments apart from the pignistic labels.
+    """
+    from evidence import decide
+
+    return np.asarray(decide(mass, method="interval"), dtype=np.int64)
 
 
 def _jsonable(o: Any) -> Any:

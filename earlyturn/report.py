@@ -37,6 +37,7 @@ __all__ = [
     "write_report",
     "render",
     "plot_belief",
+    "plot_confusion",
 ]
 
 RESULTS_FORMAT = "earlyturn.results/1"
@@ -83,6 +84,7 @@ def dataset_info(segments: Any, *, name: str, path: str | None, simulated: bool,
         "simulated": bool(simulated),
         "n_segments": int(y.size),
         "per_class": {str(int(k)): int((y == k).sum()) for k in np.unique(y)},
+        "classes": list(getattr(segments, "hypotheses", ("operating", "requesting"))),
         "subjects": [_plain(s) for s in np.unique(np.asarray(segments.subject))],
         "sensors": list(segments.sensor_names),
         "n_channels": int(len(segments.channels)),
@@ -126,9 +128,13 @@ def build_results(summary: dict[str, Any], dataset: dict[str, Any],
                 others[sc]["folds"] = [{"subject": r["subject"], "f1": r["f1"], "pof": r["pof"],
                                         "poc": r["poc"]} for r in e["folds"]]
             dropout[name] = others
+    classes = list(summary.get("classes") or dataset.get("classes")
+                   or ("operating", "requesting"))
     doc: dict[str, Any] = {
         "format": RESULTS_FORMAT,
         "taus": [float(t) for t in summary["taus"]],
+        "classes": classes,
+        "f1_kind": summary.get("f1_kind", "f1 of class 1" if len(classes) <= 2 else "macro f1"),
         "dataset": dataset,
         "folds": summary["folds"],
         "configs": configs,
@@ -162,13 +168,17 @@ def write_predictions(summary: dict[str, Any], directory: str | Path, n_segments
     """Write every prediction to ``predictions.npz`` (no pickle).
 
     Keys ``<config>/<scenario>``: int array ``(N, n_taus)`` in the segments
-    file's order, the label predicted at every τ by the model of the fold
-    that held that segment out (-1: no decision, the fused mass was vacuous;
-    the metrics score it as wrong, :func:`earlyturn.experiments.scored`);
-    ``fold``: ``(N,)`` the fold of each segment; ``taus``. The metrics of
-    results.json can be recomputed from it.
+    file's order, the label ``0 .. K-1`` predicted at every τ by the model of
+    the fold that held that segment out (-1: no decision, the fused mass was
+    vacuous; the metrics score it as wrong, :func:`earlyturn.experiments.scored`);
+    ``<config>/none/interval``: the fusion's set-valued decision (-1: it
+    abstained, two or more classes undominated); ``fold``: ``(N,)`` the fold
+    of each segment; ``taus``; ``classes`` (K,) the class names, label i is
+    ``classes[i]``. The metrics of results.json can be recomputed from it.
     """
     arrays: dict[str, np.ndarray] = {"taus": np.asarray(summary["taus"], dtype=float)}
+    if summary.get("classes"):
+        arrays["classes"] = np.asarray([str(c) for c in summary["classes"]])
     fold_of = np.full(n_segments, -1, dtype=np.int64)
     n_taus = len(summary["taus"])
     for name, entry in summary["configs"].items():
@@ -180,6 +190,11 @@ def write_predictions(summary: dict[str, Any], directory: str | Path, n_segments
                 if key not in arrays:
                     arrays[key] = np.full((n_segments, n_taus), -1, dtype=np.int64)
                 arrays[key][te] = p
+        for fold, iv in entry.get("interval", {}).items():
+            key = f"{name}/none/interval"
+            if key not in arrays:
+                arrays[key] = np.full((n_segments, n_taus), -1, dtype=np.int64)
+            arrays[key][entry["tests"][fold]] = iv
     arrays["fold"] = fold_of
     return atomic_write(Path(directory) / "predictions.npz",
                         lambda f: np.savez_compressed(f, **arrays), parents=True)
@@ -218,9 +233,17 @@ def _tag(doc: dict[str, Any]) -> str:
     return f" ({SIMULATED})" if doc["dataset"].get("simulated") else ""
 
 
+def _macro(doc: dict[str, Any]) -> bool:
+    return doc.get("f1_kind") == "macro f1"
+
+
+def _f1_word(doc: dict[str, Any]) -> str:
+    return "macro-F1 (mean of the per-class F1)" if _macro(doc) else "F1"
+
+
 def _f1_table(doc: dict[str, Any], names: Sequence[str], title: str) -> list[str]:
     taus = doc["taus"]
-    lines = [f"**{title}{_tag(doc)}** — F1 at τ, mean ± standard error over "
+    lines = [f"**{title}{_tag(doc)}** — {_f1_word(doc)} at τ, mean ± standard error over "
              f"{len(doc['folds'])} leave-one-subject-out folds", "",
              "| configuration | " + " | ".join(f"τ={t:g}" for t in taus) + " |",
              "|---|" + "---:|" * len(taus)]
@@ -352,7 +375,8 @@ def _pooled_table(doc: dict[str, Any], names: Sequence[str]) -> list[str]:
     if not names:
         return []
     taus = doc["taus"]
-    lines = [f"**Pooled F1{_tag(doc)}** — F1 of class 1 over every leave-one-subject-out "
+    what = ("macro-F1 (mean of the per-class F1)" if _macro(doc) else "F1 of class 1")
+    lines = [f"**Pooled F1{_tag(doc)}** — {what} over every leave-one-subject-out "
              f"prediction of all folds together (`predictions.npz`; a −1 counts as wrong); the "
              f"best at each τ in bold.", "",
              "| configuration | " + " | ".join(f"τ={t:g}" for t in taus) + " |",
@@ -365,6 +389,62 @@ def _pooled_table(doc: dict[str, Any], names: Sequence[str]) -> list[str]:
             txt = "–" if v is None else f"{v:.3f}"
             cells.append(f"**{txt}**" if v is not None and v >= best[k] - 1e-12 else txt)
         lines.append(f"| {n} | " + " | ".join(cells) + " |")
+    return lines + [""]
+
+
+def _band_indices(taus: Sequence[float]) -> list[tuple[str, list[int]]]:
+    """The τ bands of the confusion matrices: early (τ ≤ 0.3), middle (≤ 0.6), late."""
+    bands = [("early (τ ≤ 0.3)", [k for k, t in enumerate(taus) if t <= 0.3 + 1e-9]),
+             ("middle (0.3 < τ ≤ 0.6)", [k for k, t in enumerate(taus)
+                                          if 0.3 + 1e-9 < t <= 0.6 + 1e-9]),
+             ("late (τ > 0.6)", [k for k, t in enumerate(taus) if t > 0.6 + 1e-9])]
+    return [(name, idx) for name, idx in bands if idx]
+
+
+def _class_lines(doc: dict[str, Any], names: Sequence[str]) -> list[str]:
+    """Per-class pooled F1 of every configuration (more than two classes)."""
+    classes = doc.get("classes") or []
+    names = [n for n in names if doc["configs"][n].get("pooled_f1_per_class")]
+    if len(classes) <= 2 or not names:
+        return []
+    taus = doc["taus"]
+    lines = [f"## Per-class F1{_tag(doc)}", "",
+             f"{len(classes)} classes, label i is `classes[i]`: "
+             + ", ".join(f"{i} `{c}`" for i, c in enumerate(classes))
+             + f" (`{classes[0]}` the background). `f1` in results.json is the macro-F1. "
+               "Each table: the F1 of every class over all leave-one-subject-out predictions "
+               "of all folds together (– where a class is neither true nor predicted); the "
+               "confusion matrices per τ band are the figures `confusion_<configuration>.png`.",
+             ""]
+    for n in names:
+        per = doc["configs"][n]["pooled_f1_per_class"]
+        lines += [f"**`{n}`**", "", "| class | " + " | ".join(f"τ={t:g}" for t in taus) + " |",
+                  "|---|" + "---:|" * len(taus)]
+        for c in classes:
+            lines.append(f"| {c} | " + " | ".join("–" if v is None else f"{v:.3f}"
+                                                  for v in per.get(c, [])) + " |")
+        lines.append("")
+    return lines
+
+
+def _interval_lines(doc: dict[str, Any], names: Sequence[str]) -> list[str]:
+    """The set-valued decision with abstention, with its own metric."""
+    names = [n for n in names if doc["configs"][n].get("interval_decision")]
+    if not names:
+        return []
+    taus = doc["taus"]
+    lines = [f"**Set-valued decision with abstention{_tag(doc)}** — interval dominance "
+             f"(`evidence.decide(method=\"interval\")`) on the same fused masses: a class is "
+             f"chosen only where no other class's plausibility reaches its belief, else the "
+             f"fusion abstains. Per τ, over all folds: coverage (fraction decided) / accuracy "
+             f"on the decided segments.", "",
+             "| configuration | " + " | ".join(f"τ={t:g}" for t in taus) + " |",
+             "|---|" + "---:|" * len(taus)]
+    for n in names:
+        iv = doc["configs"][n]["interval_decision"]
+        cells = [f"{100 * c:.0f} % / {'–' if a is None else f'{a:.3f}'}"
+                 for c, a in zip(iv["coverage"], iv["accuracy_decided"], strict=True)]
+        lines.append(f"| `{n}` | " + " | ".join(cells) + " |")
     return lines + [""]
 
 
@@ -486,6 +566,8 @@ def render_markdown(doc: dict[str, Any], figures: Sequence[str] = ()) -> str:
         lines += _pooled_table(doc, names)
         lines += _f1_table(doc, names, "Configurations")
         lines += _early_table(doc, names, "Configurations")
+        lines += _interval_lines(doc, names)
+        lines += _class_lines(doc, names)
         if doc.get("significance"):
             lines += _sig_lines(doc["significance"])
         lines += _dropout_lines(doc)
@@ -676,10 +758,45 @@ def draw_figures(doc: dict[str, Any], directory: str | Path) -> list[Path]:
             out.append(plot_f1(doc, fusion, d / "f1_fusion.png", "Fusion configurations"))
         for n in doc.get("dropout", {}):
             out.append(plot_dropout(doc, n, d / f"dropout_{n}.png"))
+    if len(doc.get("classes") or []) > 2:
+        for n, c in doc["configs"].items():
+            if c.get("confusion"):
+                out.append(plot_confusion(doc, n, d / f"confusion_{n}.png"))
     for n, dg in doc.get("diagnostics", {}).items():
         if dg.get("reliability_diagram"):
             out.append(plot_reliability(doc, n, d / f"reliability_{n}.png"))
     return out
+
+
+def plot_confusion(doc: dict[str, Any], name: str, path: Path) -> Path:
+    """Confusion matrices of a configuration, one panel per τ band (counts summed over the
+    band's τ, rows normalised to the true class); the last column is no decision."""
+    plt = _plt()
+    classes = list(doc["classes"])
+    conf = np.asarray(doc["configs"][name]["confusion"], dtype=float)  # (n_taus, k, k+1)
+    bands = _band_indices(doc["taus"])
+    k = len(classes)
+    fig, axes = plt.subplots(1, len(bands), figsize=(4.2 * len(bands) + 0.6, 0.45 * k + 2.4),
+                             squeeze=False)
+    for ax, (label, idx) in zip(axes[0], bands, strict=True):
+        m = conf[idx].sum(axis=0)
+        rows = m.sum(axis=1, keepdims=True)
+        frac = np.divide(m, rows, out=np.zeros_like(m), where=rows > 0)
+        ax.imshow(frac, vmin=0, vmax=1, cmap="Blues")
+        for i in range(k):
+            for j in range(k + 1):
+                if m[i, j]:
+                    ax.text(j, i, f"{frac[i, j]:.2f}", ha="center", va="center", fontsize=6,
+                            color="white" if frac[i, j] > 0.6 else "black")
+        ax.set_xticks(range(k + 1))
+        ax.set_xticklabels(classes + ["none"], rotation=45, ha="right", fontsize=7)
+        ax.set_yticks(range(k))
+        ax.set_yticklabels(classes if ax is axes[0][0] else [], fontsize=7)
+        ax.set_xlabel("predicted", fontsize=8)
+        ax.set_title(label, fontsize=9)
+    axes[0][0].set_ylabel("true class", fontsize=8)
+    fig.suptitle(f"Confusion, {name}{_tag(doc)} (row fractions; all folds)", fontsize=10)
+    return _save(fig, path)
 
 
 def plot_reliability(doc: dict[str, Any], name: str, path: Path) -> Path:

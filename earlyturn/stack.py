@@ -167,8 +167,11 @@ class LearnedFusion:
                 from context.task_progress import TaskProgress
 
                 cx = model.config.context
+                from earlyturn.models import event_hypotheses
+
                 tp = TaskProgress("context", self.frame, a=cx.a, slope=cx.step,
-                                  expected_length=float(expected_length))
+                                  expected_length=float(expected_length),
+                                  hypothesis=event_hypotheses(self.frame))
                 m = tp.evaluate(None, mask=pad, state=FusionState(batch_shape=(n, l_max)))
             elif where == "all":
                 if x_all is None:

@@ -10,14 +10,25 @@ key             shape, dtype        meaning
 ==============  ==================  ========================================================
 ``X``           (N, L_max, C) f4    frames x channels; NaN after ``lengths[i]`` frames
 ``lengths``     (N,) int            valid frames of each segment, ``1 <= L_i <= L_max``
-``y``           (N,) int            class label ``0 .. K-1`` (here 1 requesting, 0 operating)
+``y``           (N,) int            class label ``0 .. K-1``: ``classes[y]`` (1 requesting, 0
+                                    operating when ``classes`` is absent)
 ``subject``     (N,) str or int     who; the default grouping of leave-one-subject-out
 ``trial``       (N,) int            which recording of that subject
 ``instrument``  (N,) str            requested instrument, ``''`` for operating segments
 ``channels``    (C,) str            unique channel names, e.g. ``'epoc.gyro_y'``
 ``sensors``     (C,) str            the sensor each channel comes from, e.g. ``'epoc'``
 ``frame_rate``  () float            frames per second (20.0 in the paper)
+``classes``     (K,) str            optional: the class names, ``y = i`` means ``classes[i]``;
+                                    ``classes[0]`` is the background (no event) class
+``onset``       (N,) int            optional: each segment's first frame in its recording
 ==============  ==================  ========================================================
+
+Without ``classes`` the labels are the paper's two, ``0`` operating and ``1``
+requesting; a file whose labels go beyond 1 without naming them gets the
+names ``class_0 .. class_{K-1}`` (``class_0`` the background).
+:attr:`Segments.hypotheses` is the resolved list either way. With
+``classes``, every label must name one of them (a class may have no segment:
+a subset keeps the names of the whole).
 
 Strings are stored as NumPy unicode arrays (``<U``), never as object arrays,
 so :func:`numpy.load` with ``allow_pickle=False`` reads the file. The valid part
@@ -58,11 +69,18 @@ import numpy as np
 from predictors.exceptions import PredictorError
 from evidence.files import atomic_write
 
-__all__ = ["Segments", "InvalidSegmentsError", "KEYS", "FORMAT"]
+__all__ = ["Segments", "InvalidSegmentsError", "KEYS", "OPTIONAL_KEYS", "FORMAT",
+           "PAPER_CLASSES"]
 
 #: The keys of a segments file, in the order they are documented.
 KEYS = ("X", "lengths", "y", "subject", "trial", "instrument", "channels", "sensors",
         "frame_rate")
+
+#: Keys a file may hold besides :data:`KEYS` (and ``format``).
+OPTIONAL_KEYS = ("classes", "onset")
+
+#: The class names of a file without ``classes``: the paper's two.
+PAPER_CLASSES = ("operating", "requesting")
 
 #: Value of the optional ``format`` key written by :meth:`Segments.save`.
 FORMAT = "earlyturn.segments/1"
@@ -180,6 +198,13 @@ class Segments:
         Non-empty sensor name of each channel.
     frame_rate : float
         Frames per second, positive.
+    class_names : array_like of str, shape (K,), optional
+        The file's ``classes`` key: unique, non-empty names, ``K >= 2``, the
+        background first; every label of ``y`` must be below ``K``. None: the
+        paper's two (see :attr:`hypotheses`).
+    onset : array_like of int, shape (N,), optional
+        The file's ``onset`` key: each segment's first frame (>= 0) in its
+        recording.
 
     Raises
     ------
@@ -202,6 +227,8 @@ class Segments:
     channels: np.ndarray
     sensors: np.ndarray
     frame_rate: float
+    class_names: np.ndarray | None = None
+    onset: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self._validate(file=None)
@@ -296,10 +323,44 @@ class Segments:
         if not np.isfinite(rate) or rate <= 0:
             raise InvalidSegmentsError(f"must be a positive, finite number; got {rate}", file,
                                        "frame_rate")
+        class_names = None
+        if self.class_names is not None:
+            raw = np.asarray(self.class_names)
+            if raw.ndim != 1:
+                raise InvalidSegmentsError(f"must have shape (K,), one name per class; got "
+                                           f"{_describe(raw)}", file, "classes")
+            class_names = _str_array(raw, "classes", raw.shape[0], file)
+            k = class_names.shape[0]
+            if k < 2:
+                raise InvalidSegmentsError(f"must name at least two classes (the background "
+                                           f"first); got {class_names.tolist()}", file, "classes")
+            empty = np.flatnonzero(np.char.str_len(class_names) == 0)
+            if empty.size:
+                raise InvalidSegmentsError(f"names must be non-empty; got '' at index "
+                                           f"{int(empty[0])}", file, "classes")
+            uniq, counts = np.unique(class_names, return_counts=True)
+            if (counts > 1).any():
+                raise InvalidSegmentsError(f"names must be unique; got duplicates "
+                                           f"{[str(u) for u in uniq[counts > 1]]}", file,
+                                           "classes")
+            if n and int(y.max()) >= k:
+                i = int(np.flatnonzero(y >= k)[0])
+                raise InvalidSegmentsError(
+                    f"holds {k} names {class_names.tolist()}, so the labels in 'y' must be "
+                    f"0..{k - 1}; got y[{i}] = {int(y[i])} (largest label {int(y.max())}): "
+                    f"'classes' and 'y' disagree", file, "classes")
+        onset = None
+        if self.onset is not None:
+            onset = _int_array(self.onset, "onset", n, file)
+            if (onset < 0).any():
+                i = int(np.flatnonzero(onset < 0)[0])
+                raise InvalidSegmentsError(f"must be frame indices >= 0; got {int(onset[i])} "
+                                           f"for segment {i}", file, "onset")
         for name, arr in (("X", X), ("lengths", lengths), ("y", y), ("subject", subject),
                           ("trial", trial), ("instrument", instrument),
-                          ("channels", channels), ("sensors", sensors)):
-            set_(self, name, _readonly(arr, copy=name != "X"))
+                          ("channels", channels), ("sensors", sensors),
+                          ("class_names", class_names), ("onset", onset)):
+            set_(self, name, None if arr is None else _readonly(arr, copy=name != "X"))
         set_(self, "frame_rate", rate)
 
     # -- sizes and views ----------------------------------------------------------------
@@ -327,6 +388,26 @@ class Segments:
         return np.unique(self.y)
 
     @property
+    def hypotheses(self) -> tuple[str, ...]:
+        """The class names, label ``i`` is ``hypotheses[i]``, the background first.
+
+        The ``classes`` key when the file has one; else the paper's
+        ``('operating', 'requesting')`` for labels 0 and 1, and
+        ``class_0 .. class_{K-1}`` for labels that go beyond 1.
+        """
+        if self.class_names is not None:
+            return tuple(str(c) for c in self.class_names.tolist())
+        k = int(self.y.max()) + 1 if self.y.size else 2
+        if k <= 2:
+            return PAPER_CLASSES
+        return tuple(f"class_{i}" for i in range(k))
+
+    @property
+    def n_classes(self) -> int:
+        """``K = len(hypotheses)``."""
+        return len(self.hypotheses)
+
+    @property
     def sensor_names(self) -> tuple[str, ...]:
         """Distinct sensors, in the order their first channel appears."""
         seen: dict[str, None] = {}
@@ -340,10 +421,16 @@ class Segments:
         return np.arange(self.max_length)[None, :] < self.lengths[:, None]
 
     def arrays(self) -> dict[str, np.ndarray]:
-        """The file's keys as a dict of arrays (what :meth:`save` writes)."""
-        return {"X": self.X, "lengths": self.lengths, "y": self.y, "subject": self.subject,
-                "trial": self.trial, "instrument": self.instrument, "channels": self.channels,
-                "sensors": self.sensors, "frame_rate": np.asarray(self.frame_rate)}
+        """The file's keys as a dict of arrays (what :meth:`save` writes); ``classes`` and
+        ``onset`` only when set."""
+        out = {"X": self.X, "lengths": self.lengths, "y": self.y, "subject": self.subject,
+               "trial": self.trial, "instrument": self.instrument, "channels": self.channels,
+               "sensors": self.sensors, "frame_rate": np.asarray(self.frame_rate)}
+        if self.class_names is not None:
+            out["classes"] = self.class_names
+        if self.onset is not None:
+            out["onset"] = self.onset
+        return out
 
     def subset(self, indices: Sequence[int] | np.ndarray) -> Segments:
         """The segments at ``indices`` (ints, or a boolean mask of shape ``(N,)``).
@@ -369,7 +456,17 @@ class Segments:
         return Segments(X=self.X[idx, :l_max], lengths=lengths, y=self.y[idx],
                         subject=self.subject[idx], trial=self.trial[idx],
                         instrument=self.instrument[idx], channels=self.channels,
-                        sensors=self.sensors, frame_rate=self.frame_rate)
+                        sensors=self.sensors, frame_rate=self.frame_rate,
+                        class_names=self._names_for_subset(),
+                        onset=None if self.onset is None else self.onset[idx])
+
+    def _names_for_subset(self) -> np.ndarray | None:
+        # a subset keeps the whole's names, also those resolved from its labels (a fold without
+        # the top class of a file without 'classes' still has its K hypotheses)
+        if self.class_names is not None:
+            return self.class_names
+        names = self.hypotheses
+        return None if names == PAPER_CLASSES else np.asarray(names)
 
     def sensor_channels(self, sensor: str) -> tuple[str, ...]:
         """Names of the channels of ``sensor``, in file order."""
@@ -401,7 +498,8 @@ class Segments:
         return Segments(X=self.X[:, :, idx], lengths=self.lengths, y=self.y,
                         subject=self.subject, trial=self.trial, instrument=self.instrument,
                         channels=self.channels[idx], sensors=self.sensors[idx],
-                        frame_rate=self.frame_rate)
+                        frame_rate=self.frame_rate, class_names=self.class_names,
+                        onset=self.onset)
 
     def select_sensor(self, sensor: str) -> Segments:
         """The same segments restricted to the channels of ``sensor``."""
@@ -442,6 +540,7 @@ class Segments:
         return {
             "n_segments": self.n_segments,
             "per_class": per_class,
+            "classes": list(self.hypotheses),
             "subjects": [k for k in self.groups("subject")],
             "n_subjects": len(np.unique(self.subject)),
             "n_trials": len({(s, t) for s, t in zip(self.subject.tolist(), self.trial.tolist())}),
@@ -458,7 +557,9 @@ class Segments:
 
     # -- dunder ---------------------------------------------------------------------------
     def __repr__(self) -> str:
-        per_class = {int(k): int((self.y == k).sum()) for k in self.classes}
+        per_class: dict[Any, int] = {int(k): int((self.y == k).sum()) for k in self.classes}
+        if self.class_names is not None:
+            per_class = {name: int((self.y == i).sum()) for i, name in enumerate(self.hypotheses)}
         return (f"Segments(N={self.n_segments}, L_max={self.max_length}, C={self.n_channels}, "
                 f"classes={per_class}, subjects={len(np.unique(self.subject))}, "
                 f"sensors={list(self.sensor_names)}, frame_rate={self.frame_rate})")
@@ -469,9 +570,11 @@ class Segments:
         if self.X.shape != other.X.shape or self.frame_rate != other.frame_rate:
             return False
         mine, theirs = self.arrays(), other.arrays()
+        if set(mine) != set(theirs):
+            return False
         return all(mine[k].dtype.kind == theirs[k].dtype.kind
                    and np.array_equal(mine[k], theirs[k], equal_nan=(k == "X"))
-                   for k in KEYS if k != "frame_rate")
+                   for k in mine if k != "frame_rate")
 
     __hash__ = None  # type: ignore[assignment]  # holds arrays; equality is by value
 
@@ -545,6 +648,8 @@ class Segments:
             raise InvalidSegmentsError(f"is not a readable .npz archive "
                                        f"({_oneline(exc)})", name) from None
         obj = cls.__new__(cls)
+        fields["class_names"] = fields.pop("classes", None)
+        fields.setdefault("onset", None)
         for key, value in fields.items():
             object.__setattr__(obj, key, value)
         obj._validate(file=name)
@@ -589,12 +694,13 @@ def _read_keys(data: Any, name: str) -> dict[str, Any]:
     present = set(data.files)
     missing = [k for k in KEYS if k not in present]
     if missing:
-        extra = sorted(present - set(KEYS) - {"format"})
+        extra = sorted(present - set(KEYS) - set(OPTIONAL_KEYS) - {"format"})
         hint = f" (unexpected keys present: {extra})" if extra else ""
         raise InvalidSegmentsError(f"missing keys {missing}; the file has "
                                    f"{sorted(present)}{hint}", name, missing[0])
     fields: dict[str, Any] = {}
-    for key in (("format",) if "format" in present else ()) + KEYS:
+    optional = tuple(k for k in OPTIONAL_KEYS if k in present)
+    for key in (("format",) if "format" in present else ()) + KEYS + optional:
         try:
             _check_member(data, key, name)
             fields[key] = data[key]
