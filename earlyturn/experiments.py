@@ -116,6 +116,15 @@ def check_segments(segments: Any, taus: Sequence[float] = TAUS,
     """
     from predictors.evaluation import validate_for_evaluation
 
+    names = getattr(segments, "hypotheses", None)
+    if getattr(segments, "class_names", None) is not None and len(segments):
+        counts = np.bincount(np.asarray(segments.y), minlength=len(names))
+        empty = [f"{names[i]!r} (label {i})" for i in np.flatnonzero(counts == 0)]
+        if empty:
+            raise ExperimentError(
+                f"The segments file's 'classes' key names {len(names)} classes, but no segment "
+                f"has {', '.join(empty)}: no model can learn a class it never sees; drop it "
+                f"from 'classes' (and renumber 'y') or add segments of it.")
     for cfg in configs:
         if cfg.kind == "fusion" and cfg.sources is not None:
             missing = [s for s in cfg.sources if s not in segments.sensor_names]

@@ -241,3 +241,21 @@ def test_the_report_names_the_classes_and_draws_the_confusion_per_tau_band(k_run
     assert "macro-F1" in md and "Set-valued decision with abstention" in md
     for name in MAIN_CONFIGS:
         assert (out / f"confusion_{name}.png").is_file()
+
+
+def test_a_named_class_without_any_segment_is_refused_before_training():
+    seg = toy_k()
+    keep = np.flatnonzero(seg.y != 2)
+    short = seg.subset(keep)  # keeps the four names; 'hemostat' has no segment left
+    with pytest.raises(X.ExperimentError, match=r"no segment has 'hemostat' \(label 2\)"):
+        X.evaluate_configs(short, ["dtw"], n_jobs=1)
+
+
+def test_a_class_missing_from_a_training_fold_is_refused_naming_it():
+    from predictors.evaluation import EvaluationError
+
+    seg = toy_k()
+    drop = (seg.y == 3) & (np.asarray(seg.subject) != "a")  # only subject a has forceps
+    with pytest.raises(EvaluationError, match=r"fold 0 \(leaving out subject 'a'\) lacks "
+                                              r"class\(es\) \[3\]"):
+        X.evaluate_configs(seg.subset(np.flatnonzero(~drop)), ["dtw"], n_jobs=1)
