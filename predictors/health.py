@@ -29,13 +29,23 @@ At every frame a detector computes four causal statistics of its channels:
 Each statistic is turned into a conformal p-value against the frames of
 *validation subjects* (training subjects held out of the fit, so that the
 p-values carry the spread between people), and the four are combined by
-Bonferroni, ``p = min(1, 4 · min_k p_k)``. A p-value is read as the
-plausibility that the sensor is healthy: the detector's mass is the simple
-support function ``m({faulty}) = 1 - p``, ``m(Θ) = p``, so belief in a
-fault is ``1 - p`` and nothing is ever asserted about health beyond "no
-evidence against it". The frame's alarm combines the detectors by
-Bonferroni again (they share channels, so they are not independent and a
-product would overstate the evidence).
+Šidák's correction of their smallest, ``p = 1 - (1 - min_k p_k) ** 4``
+(:func:`sidak`). A p-value is read as the plausibility that the sensor is
+healthy: the detector's mass is the simple support function ``m({faulty})
+= 1 - p``, ``m(Θ) = p``, so belief in a fault is ``1 - p`` and nothing is
+ever asserted about health beyond "no evidence against it". The frame's
+alarm combines the detectors the same way (they share channels, so they are
+not independent and a product would overstate the evidence).
+
+Why Šidák and not Bonferroni, ``min(1, 4 · min_k p_k)``: the two agree in
+the tail (Šidák is never larger, and ``4 · p`` to first order), but
+Bonferroni gives every frame whose smallest p-value exceeds 1/4 the same
+``p = 1``, so the alarm cannot rank those frames at all (on four folds of
+the simulated room, pooled fault AUROC 0.868 with Bonferroni, 0.879 ranked
+by the smallest p-value). Calibrating the smallest p-value on the validation
+frames instead would be exact in the bulk but, with the few subjects a
+fold holds out, not in the tail (4 % of new healthy frames below p = 0.01
+in the tests' toy data), and the tail is where an alarm is read.
 
 Nothing is trained on faults: the detector only learns what healthy
 training data look like, and the same fixed procedure runs on any
@@ -69,7 +79,7 @@ import numpy as np
 
 from predictors.exceptions import PredictorError
 
-__all__ = ["SensorHealth", "HealthError", "STATISTICS", "FAST_ALPHA"]
+__all__ = ["SensorHealth", "HealthError", "STATISTICS", "FAST_ALPHA", "sidak"]
 
 #: The statistics of one detector, in the order of :attr:`SensorHealth.statistic_p`.
 STATISTICS = ("flat", "roughness", "level", "drift")
@@ -124,6 +134,22 @@ def _mask(mask: Any, x: np.ndarray, lengths: np.ndarray, where: str) -> np.ndarr
                               f"got {m.dtype} {m.shape}.")
         out = out | m
     return out
+
+
+def sidak(p: Any) -> np.ndarray:
+    """Šidák's combination over the last axis: ``1 - (1 - min p) ** D``.
+
+    Valid for independent or positively dependent p-values, never above
+    Bonferroni's ``min(1, D · min p)``, and strictly increasing in ``min p``,
+    so that it ranks every frame (Bonferroni ties all frames with
+    ``min p >= 1 / D`` at 1).
+    """
+    p = np.asarray(p, dtype=np.float64)
+    m = np.clip(p.min(axis=-1), 0.0, 1.0)
+    if p.shape[-1] == 1:
+        return m
+    with np.errstate(divide="ignore"):          # m = 1: log1p(-1) = -inf, p = 1
+        return -np.expm1(p.shape[-1] * np.log1p(-m))   # 1 - (1 - m) ** D, exact for small m
 
 
 class _Detector:
@@ -222,14 +248,14 @@ class _Detector:
         self.reference = np.sort(stats, axis=0)
 
     def p_values(self, stats: np.ndarray) -> np.ndarray:
-        """Bonferroni-combined conformal p-value ``(...)`` of statistics ``(..., 4)``."""
+        """Šidák-combined conformal p-value ``(...)`` of statistics ``(..., 4)``."""
         ref = self.reference
         n = ref.shape[0]
         ps = np.empty(stats.shape)
         for k in range(stats.shape[-1]):
             above = n - np.searchsorted(ref[:, k], stats[..., k], side="left")
             ps[..., k] = (above + 1.0) / (n + 1.0)
-        return np.minimum(1.0, stats.shape[-1] * ps.min(axis=-1))
+        return sidak(ps)
 
     def to_dict(self) -> dict[str, Any]:
         return {"channels": self.idx.tolist(), "l_ref": self.l_ref,
@@ -369,14 +395,13 @@ class SensorHealth:
 
     def alarm(self, X: Any, lengths: Any = None, mask: Any = None) -> np.ndarray:
         """Belief that some sensor is faulty at each frame, ``(N, L)``: ``1 - p`` of the
-        Bonferroni combination of the detectors' p-values."""
+        Šidák combination of the detectors' p-values."""
         return 1.0 - self.combine(self.p_values(X, lengths, mask))
 
     @staticmethod
     def combine(p: np.ndarray) -> np.ndarray:
-        """Bonferroni combination over the last axis (the detectors)."""
-        p = np.asarray(p, dtype=np.float64)
-        return np.minimum(1.0, p.shape[-1] * p.min(axis=-1))
+        """Šidák combination over the last axis (the detectors), :func:`sidak`."""
+        return sidak(p)
 
     def masses(self, X: Any, lengths: Any = None, mask: Any = None) -> Any:
         """Each detector's mass on ``Frame(["ok", "faulty"])``, ``(N, L, D)`` batch:

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from predictors.health import HealthError, SensorHealth
+from predictors.health import HealthError, SensorHealth, sidak
 
 SENSORS = ["a", "a", "a", "b", "b"]
 
@@ -47,7 +47,7 @@ def test_p_values_shape_range_and_batch_independence(fitted, n):
 
 
 def test_clean_p_values_are_valid_on_new_groups(fitted):
-    # conformal + Bonferroni: P(p <= a) <= a on data like the validation groups
+    # conformal + Sidak: P(p <= a) <= a on data like the validation groups
     p = SensorHealth.combine(fitted.p_values(walks(200, seed=9)))
     for a in (0.01, 0.05, 0.1, 0.25):
         assert (p <= a).mean() <= a + 0.03
@@ -205,3 +205,26 @@ def test_any_finite_input_gives_p_values_in_range(fitted, n, l_max, scale, seed)
     n_ref = min(len(d.reference) for d in fitted._dets)
     assert p.shape == (n, l_max, 3)
     assert (p >= 1.0 / (n_ref + 1) - 1e-15).all() and (p <= 1).all()
+
+
+@given(st.lists(st.floats(0.0, 1.0), min_size=1, max_size=6))
+def test_sidak_lies_between_the_minimum_and_bonferroni(ps):
+    p = np.array(ps)
+    s = float(sidak(p))
+    m, d = p.min(), len(p)
+    assert m - 1e-15 <= s <= min(1.0, d * m) + 1e-15
+    np.testing.assert_allclose(s, 1.0 - (1.0 - m) ** d, atol=1e-15)
+
+
+def test_sidak_ranks_frames_that_bonferroni_ties():
+    p = np.array([[0.3, 0.9, 0.5, 0.8], [0.5, 0.6, 0.7, 0.9], [1.0, 1.0, 1.0, 1.0]])
+    s = sidak(p)
+    assert s[0] < s[1] < s[2] == 1.0               # Bonferroni gives 1, 1, 1
+    np.testing.assert_allclose(sidak(np.array([[1e-12, 0.5, 0.5]])), [3e-12], rtol=1e-9)
+
+
+def test_alarm_ranks_clean_frames(fitted):
+    # no block of ties at alarm 0: the frames of healthy data are ranked too
+    a = fitted.alarm(walks(50, seed=9))
+    assert (a == 0).mean() < 0.01
+    assert len(np.unique(a)) > 100
