@@ -214,3 +214,30 @@ def test_replay_of_a_file_names_the_recording(world, tmp_path):
         replay(tmp_path / "two.npz", world["model"])
     with pytest.raises(ReplayError, match="no recording named"):
         replay(world["file"], world["model"], name="nobody")
+
+
+@pytest.mark.slow   # a simulated dataset, a fit and 6,000 Python steps: about a minute
+def test_replay_of_an_xdf_recording_equals_detect_on_the_paper_streams(tmp_path):
+    """A detector fitted on a dataset of `earlyturn simulate` reads the paper's 50 channels:
+    the engine frames the recording's device streams at their native rates (as the dataset
+    was framed for detect) and gives detect's frames and triggers."""
+    from earlyturn.data.recordings_npz import open_recordings
+    from earlyturn.data.simulator import simulate
+    from earlyturn.detection import run_detector
+    from earlyturn.replay import replay
+
+    ds = simulate(tmp_path / "ds", subjects=3, trials=1, seed=3)
+    recs = open_recordings(ds)
+    last = recs.subjects[-1]
+    det = ContinuousFusion(ContinuousSettings(max_train_frames=1000, max_rows=100,
+                                              boosting_iter=5)).fit(recs.subset(recs.subject
+                                                                                != last))
+    test = recs.subset(recs.subject == last)
+    out, trig = run_detector(det, test)
+    T = int(test.lengths[0])
+    res = replay(ds, det, name=str(test.recording[0]))
+    assert res.n_frames == T
+    _close(res.belief["request"], out.belief[0, :T], "bel(request)")
+    _close(res.conflict, out.conflict[0, :T], "conflict")
+    assert res.detections()[0].tolist() == trig[1][trig[0] == 0].tolist()
+    assert (res.truth == test.frame_labels()[0, :T]).all()
