@@ -149,6 +149,53 @@ class Procedure:
         """Instruments the next step may request, given the steps done."""
         return {self.graph.nodes[n]["step"].instruments[0] for n in self.next_steps(done)}
 
+    def next_after(self, delivered: Sequence[str]) -> set[str] | None:
+        """Instruments the next request can be for, after ``delivered`` (this trial's
+        requests so far, in order); None if no trial of the procedure requests
+        that sequence.
+
+        A trial performs its steps one at a time, each requesting its instruments
+        in order, in an order that respects the precedences; an optional step may
+        be skipped, and a skipped step no longer holds back its successors (as in
+        :meth:`sample_steps`). Every reading of ``delivered`` as such a trial is
+        followed (an instrument may belong to several steps) and their next
+        instruments are pooled; an empty set means every reading has finished
+        the procedure.
+        """
+        steps = self.steps
+        preds = {n: set(self.graph.predecessors(n)) for n in steps}
+
+        def can_start(n: str, closed: frozenset) -> bool:
+            return n not in closed and all(p in closed or steps[p].probability < 1.0
+                                           for p in preds[n])
+
+        # a state: (steps done or skipped, (step in progress, instruments it has had) or None)
+        states: set[tuple[frozenset, tuple[str, int] | None]] = {(frozenset(), None)}
+        for inst in delivered:
+            nxt: set[tuple[frozenset, tuple[str, int] | None]] = set()
+            for closed, part in states:
+                if part is not None:
+                    n, j = part
+                    if steps[n].instruments[j] == inst:
+                        nxt.add((closed | {n}, None) if j + 1 == len(steps[n].instruments)
+                                else (closed, (n, j + 1)))
+                    continue
+                for n in steps:
+                    if can_start(n, closed) and steps[n].instruments[0] == inst:
+                        c2 = closed | {p for p in preds[n] if p not in closed}   # skipped
+                        nxt.add((c2 | {n}, None) if len(steps[n].instruments) == 1
+                                else (c2, (n, 1)))
+            if not nxt:
+                return None
+            states = nxt
+        out: set[str] = set()
+        for closed, part in states:
+            if part is not None:
+                out.add(steps[part[0]].instruments[part[1]])
+            else:
+                out |= {steps[n].instruments[0] for n in steps if can_start(n, closed)}
+        return out
+
     def sample_steps(self, rng: np.random.Generator) -> list[str]:
         """One trial's steps: optional ones drawn by probability, then a random valid order.
 

@@ -23,7 +23,7 @@ REGISTERED = sorted(ev.available_sources())
 
 def test_the_built_in_sources_are_registered():
     assert {"function", "constant", "task_progress", "temporal_recursion", "lstm", "dtw",
-            "prefix_stats", "eknn"} <= set(REGISTERED)
+            "prefix_stats", "eknn", "workflow"} <= set(REGISTERED)
 
 
 @functools.lru_cache(maxsize=None)
