@@ -794,34 +794,24 @@ class FusionCalibrator:
         return names
 
     @staticmethod
-    def _real(x: Any, param: str, owner: str, what: str) -> float:
-        if isinstance(x, bool) or not isinstance(x, numbers.Real) or not math.isfinite(float(x)):
+    def _real(x: Any, param: str, owner: str, what: str, ok: Any = None) -> float:
+        """``x`` as a float if it is a finite real number (not a bool) and ``ok(x)``; else an error saying ``what``."""
+        if isinstance(x, bool) or not isinstance(x, numbers.Real) or not math.isfinite(float(x)) or (
+                ok is not None and not ok(float(x))):
             raise ValueError(f"The {param!r} parameter of {owner} must be {what}. Got {x!r}.")
         return float(x)
 
     @classmethod
     def _positive(cls, x: Any, param: str, owner: str) -> float:
-        v = cls._real(x, param, owner, "a finite number > 0")
-        if v <= 0:
-            raise ValueError(f"The {param!r} parameter of {owner} must be a finite number > 0. "
-                             f"Got {x!r}.")
-        return v
+        return cls._real(x, param, owner, "a finite number > 0", lambda v: v > 0)
 
     @classmethod
     def _nonnegative(cls, x: Any, param: str, owner: str) -> float:
-        v = cls._real(x, param, owner, "a finite number >= 0")
-        if v < 0:
-            raise ValueError(f"The {param!r} parameter of {owner} must be a finite number >= 0. "
-                             f"Got {x!r}.")
-        return v
+        return cls._real(x, param, owner, "a finite number >= 0", lambda v: v >= 0)
 
     @classmethod
     def _open_unit(cls, x: Any, param: str, owner: str) -> float:
-        v = cls._real(x, param, owner, "a number in (0, 1)")
-        if not 0 < v < 1 - RELIABILITY_MARGIN:
-            raise ValueError(f"The {param!r} parameter of {owner} must be a number in (0, 1). "
-                             f"Got {x!r}.")
-        return v
+        return cls._real(x, param, owner, "a number in (0, 1)", lambda v: 0 < v < 1 - RELIABILITY_MARGIN)
 
     def _check_fitted(self, owner: str) -> None:
         if not hasattr(self, "weights_"):
