@@ -430,13 +430,18 @@ class Fusion:
         if not isinstance(m, Mass):
             raise InvalidMassError(f"Fusion: source {src.name!r}.{where} must return an evidence.Mass (or an "
                                    f"evidence.SparseMass). Got {type(m).__name__}.")
+        self._check_frame_and_shape(src, m, shape, where)
+        return m.values
+
+    def _check_frame_and_shape(self, src: EvidenceSource, m: Mass | SparseMass, shape: tuple[int, ...],
+                               where: str) -> None:
+        """A source's mass (dense or sparse) is on the fusion's frame, with the batch shape asked for."""
         if m.frame != self.frame:
-            raise FrameMismatchError(f"Fusion: source {src.name!r}.{where} returned a mass on {m.frame!r}; "
-                                     f"expected {self.frame!r}.")
+            raise FrameMismatchError(f"Fusion: source {src.name!r}.{where} returned a mass on "
+                                     f"{_frame_label(m.frame)}; expected {_frame_label(self.frame)}.")
         if m.batch_shape != shape:
             raise InvalidMassError(f"Fusion: source {src.name!r}.{where} must return batch shape {shape}. "
                                    f"Got {m.batch_shape}.")
-        return m.values
 
     def _check_sparse(self, src: EvidenceSource, m: Any, shape: tuple[int, ...], where: str,
                       mask: np.ndarray) -> SparseMass:
@@ -447,12 +452,8 @@ class Fusion:
         elif not isinstance(m, SparseMass):
             raise InvalidMassError(f"Fusion: source {src.name!r}.{where} must return an evidence.Mass or an "
                                    f"evidence.SparseMass. Got {type(m).__name__}.")
-        if m.frame != self.frame:
-            raise FrameMismatchError(f"Fusion: source {src.name!r}.{where} returned a mass on "
-                                     f"{_frame_label(m.frame)}; expected {_frame_label(self.frame)}.")
-        if m.batch_shape != shape:
-            raise InvalidMassError(f"Fusion: source {src.name!r}.{where} must return batch shape {shape}. "
-                                   f"Got {m.batch_shape}.")
+        else:
+            self._check_frame_and_shape(src, m, shape, where)
         if np.any(mask) and not np.all(m.mass(self.frame.full)[mask] == 1.0):
             m = vacate(m, mask)   # the source ignored its mask: dropped positions are vacuous anyway
         return m
