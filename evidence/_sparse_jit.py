@@ -151,6 +151,26 @@ def _step_py(ck, cv, c, bk, bv, nb, tk, tv, used, bits, nk, nv, lives):  # pragm
 _step = _step_py  # rebound by _load
 
 
+def _gather_py(keys, vals, r, out_k, out_v):  # pragma: no cover - compiled
+    """Row ``r`` of one source's slots: its non-empty focal sets with non-zero mass into ``(out_k, out_v)``.
+
+    Returns how many it wrote and the row's total mass (every slot, ∅ and zeros included).
+    """
+    n = 0
+    total = 0.0
+    for j in range(keys.shape[1]):
+        v = vals[r, j]
+        total += v
+        if v != 0.0 and keys[r, j] != 0:
+            out_k[n] = keys[r, j]
+            out_v[n] = v
+            n += 1
+    return n, total
+
+
+_gather = _gather_py  # rebound by _load
+
+
 def _fold(keys, vals, off, out_k, out_v, sums, totals):  # pragma: no cover - compiled
     """The fold over the sources (``keys``, ``vals``: tuples of ``(rows, F_j)`` arrays), row by row.
 
@@ -179,30 +199,10 @@ def _fold(keys, vals, off, out_k, out_v, sums, totals):  # pragma: no cover - co
     pos = 0
     off[0] = 0
     for r in range(rows):
-        k0 = keys[0]
-        v0 = vals[0]
-        c = 0
-        total = 0.0
-        for j in range(k0.shape[1]):
-            v = v0[r, j]
-            total += v
-            if v != 0.0 and k0[r, j] != 0:
-                ck[c] = k0[r, j]
-                cv[c] = v
-                c += 1
+        c, total = _gather(keys[0], vals[0], r, ck, cv)
         s_row = 0.0
         for s in range(1, n_src):
-            ks = keys[s]
-            vs = vals[s]
-            nb = 0
-            tot = 0.0
-            for j in range(ks.shape[1]):
-                v = vs[r, j]
-                tot += v
-                if v != 0.0 and ks[r, j] != 0:
-                    bk[nb] = ks[r, j]
-                    bv[nb] = v
-                    nb += 1
+            nb, tot = _gather(keys[s], vals[s], r, bk, bv)
             for j in range(nb, nb + 4):
                 bk[j] = zero
             for i in range(c, c + 4):
@@ -326,14 +326,15 @@ def _load() -> dict[str, Any] | None:
 
 
 def _load_once() -> dict[str, Any] | None:
-    global _kernels, _trailing_zeros, _step
+    global _kernels, _trailing_zeros, _step, _gather
     if _kernels is None:
         if _jit._load() is None:     # numba missing (or EVIDENCE_JIT=0): the numpy routes
             return None
         tz = _jit.trailing_zeros()   # the tzcnt intrinsic; a plain loop where this numba lacks it
         _trailing_zeros = tz if tz is not None else _jit.compile_kernel(_trailing_zeros_py)[0]
-        # the helper first: the kernel that calls it compiles against this global
+        # the helpers first: the kernel that calls them compiles against these globals
         _step = _jit.compile_kernel(_step_py)[0]
+        _gather = _jit.compile_kernel(_gather_py)[0]
         _kernels = {f.__name__[1:]: _jit.compile_kernel(f)[0] for f in (_fold, _pad, _normalize, _mass_of)}
     return _kernels
 
