@@ -1,4 +1,11 @@
-"""Replay a whole recording through saved fusion models, frame by frame, with dropout.
+"""Replay a whole recording through a saved model, frame by frame, with dropout.
+
+A continuous detector (:class:`~earlyturn.continuous.ContinuousFusion`) is
+replayed by :func:`replay_continuous`: the recording's samples go into the
+streaming engine of ``earlyturn live`` (:class:`earlyturn.live.LiveFusion`)
+and every frame comes out of it, with the act-now rule's triggers
+(``ReplayResult.detections``, written as ``detect``'s ``detections.csv``
+columns). What follows is the segment fusion model's replay.
 
 ``earlyturn replay RECORDING --models DIR [--dropout SPEC]...`` reads a
 recording (XDF + events), aligns it to 20 Hz frames, featurises each sensor

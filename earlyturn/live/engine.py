@@ -240,7 +240,9 @@ class _ContinuousCore:
             bel = {c: float(m[self._single[i]]) for i, c in enumerate(self.classes)}
             pl = dict(zip(self.classes, (m @ self._pl).tolist()))
             bel[REQUEST], pl[REQUEST] = float(r.belief), float(r.plausibility)
-            out.append((bel, pl, float(r.conflict), int(np.argmax(r.pignistic)),
+            # the pignistic arg-max, -1 for a vacuous mass (as the segment fusion's decision)
+            dec = -1 if m[-1] >= 1.0 - 1e-12 else int(np.argmax(r.pignistic))
+            out.append((bel, pl, float(r.conflict), dec,
                         int(r.label) if bool(r.fired) else 0, float(r.belief)))
         return out
 
