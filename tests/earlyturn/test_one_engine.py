@@ -138,20 +138,21 @@ def test_the_engine_fed_in_random_chunks_equals_detect(detected, world):
     assert fired == detected["frames"].tolist()
 
 
-def test_live_over_loopback_equals_detect_and_publishes_the_trigger(detected, world):
+def _live(world, *, dropout=(), speed=4.0):
+    """A loopback session on the test recording: the simulator in a thread, the session and
+    a consumer of its outlet here; bounded in frames and time."""
     from earlyturn.live import (LiveConfig, LiveSession, StreamSim, framed_playback,
                                 import_pylsl, stream_labels, unique_suffix)
 
     sfx = unique_suffix()
     T = world["T"]
-    speed = 4.0
     # a generous grace and timeout (session seconds; a quarter in real time at 4x), as in
     # tests/earlyturn/test_live.py: a starved simulator must not make a frame go out early
     cfg = LiveConfig(timeout=6.0, grace=6.0, resolve_timeout=5.0,
                      output_name="belief" + sfx).with_suffix(sfx)
     sess = LiveSession(world["model"], cfg)
     sim = StreamSim(framed_playback(world["file"], world["name"]), speed=speed, suffix=sfx,
-                    lead=1.0)
+                    lead=1.0, dropout=dropout, mode="stall")
     sim.open()
     stop = threading.Event()
 
@@ -186,6 +187,12 @@ def test_live_over_loopback_equals_detect_and_publishes_the_trigger(detected, wo
             d, _ = inlet.pull_chunk(timeout=0.1)
             rows += d
         inlet.close_stream()
+    return summary, labels, np.asarray(rows)
+
+
+def test_live_over_loopback_equals_detect_and_publishes_the_trigger(detected, world):
+    T = world["T"]
+    summary, labels, rows = _live(world)
     assert summary.n_frames == T and [f.index for f in summary.frames] == list(range(T))
     assert sum(summary.late.values()) == 0, summary.late
     fr = summary.frames
@@ -197,12 +204,28 @@ def test_live_over_loopback_equals_detect_and_publishes_the_trigger(detected, wo
     # the robot's side: the outlet carries the trigger
     assert labels[:7] == ("frame", "belief_request", "plausibility_request", "conflict",
                           "decision", "trigger", "score")
-    rows = np.asarray(rows)
     assert rows.shape[0] == T and rows[:, 0].tolist() == list(range(T))
     _close(rows[:, 1], detected["belief"], "outlet bel(request)")
     _close(rows[:, 3], detected["conflict"], "outlet conflict")
     assert np.flatnonzero(rows[:, 5]).tolist() == detected["frames"].tolist()
     assert rows[rows[:, 5] > 0, 5].astype(int).tolist() == detected["labels"].tolist()
+
+
+def test_a_sensor_that_drops_out_and_comes_back_live_equals_replay(world):
+    """s0 goes quiet for 4 s (the simulator withholds its samples): live frames those
+    frames without it, and equal replay with the same dropout SPEC."""
+    from earlyturn.replay import replay
+
+    spec = "s0:intervals=8-12"
+    rep = replay(world["file"], world["model"], name=world["name"], dropout=spec)
+    assert rep.dropped["s0"][int(8 * RATE): int(12 * RATE)].all()
+    summary, _, _ = _live(world, dropout=spec)
+    fr = summary.frames
+    assert [f.index for f in fr] == list(range(world["T"]))
+    assert [not f.present["s0"] for f in fr] == rep.dropped["s0"].tolist()
+    _close([f.belief["request"] for f in fr], rep.belief["request"], "bel(request)")
+    _close([f.conflict for f in fr], rep.conflict, "conflict")
+    assert [f.trigger for f in fr] == rep.trigger.tolist()
 
 
 def test_replay_of_a_file_names_the_recording(world, tmp_path):
