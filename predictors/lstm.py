@@ -50,6 +50,7 @@ from torch import nn
 from evidence.files import atomic_write
 from evidence import Frame, Mass
 from evidence.exceptions import NotFittedError
+from predictors._files import read_config
 from predictors.exceptions import PredictorError, _FileError
 from predictors.preprocess import _fit_lengths
 from evidence.sources import EvidenceSource, FusionState
@@ -955,20 +956,8 @@ class LSTMSource(EvidenceSource):
             config_path = path.with_suffix(".json")
         else:
             config_path = path
-        try:
-            config = json.loads(config_path.read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise ModelFileError(config_path, "no such config file (LSTMSource.save writes one "
-                                 "next to the weights)") from None
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise ModelFileError(config_path, f"not a readable JSON config "
-                                 f"({type(exc).__name__}: {exc})") from None
-        if not isinstance(config, dict) or config.get("format") != _FORMAT:
-            raise ModelFileError(config_path, f"not an LSTMSource config (expected format "
-                                 f"{_FORMAT!r}, got {config.get('format') if isinstance(config, dict) else config!r})")
-        if config.get("version") != _FORMAT_VERSION:
-            raise ModelFileError(config_path, f"format version {config.get('version')!r} is not "
-                                 f"supported (this code reads version {_FORMAT_VERSION})")
+        config = read_config(config_path, ModelFileError, _FORMAT, _FORMAT_VERSION, "an LSTMSource config",
+                             "LSTMSource.save writes one next to the weights")
         try:
             params = dict(config["params"])
             fitted = config["fitted"]

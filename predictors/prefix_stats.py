@@ -64,7 +64,6 @@ import json
 import math
 import numbers
 import os
-import zipfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -74,6 +73,7 @@ import numpy as np
 from evidence.files import atomic_write
 from evidence import Frame, Mass
 from evidence.exceptions import NotFittedError
+from predictors._files import file_pair, read_arrays, read_config
 from predictors.exceptions import PredictorError, _FileError
 from predictors.preprocess import _fit_lengths
 from evidence.sources import EvidenceSource, FusionState, as_mask
@@ -1073,10 +1073,7 @@ class PrefixSequenceSource(EvidenceSource):
 
     @staticmethod
     def _paths(path: str | os.PathLike[str]) -> tuple[Path, Path]:
-        path = Path(path)
-        if path.suffix in (".json", ".npz"):
-            return path.with_suffix(".json"), path.with_suffix(".npz")
-        return path / f"{_FILE_STEM}.json", path / f"{_FILE_STEM}.npz"
+        return file_pair(path, _FILE_STEM)
 
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Write the fitted source as a JSON config and an ``.npz`` of arrays (no pickle).
@@ -1127,22 +1124,9 @@ class PrefixSequenceSource(EvidenceSource):
             A file is missing, unreadable, of another format or class, or its
             arrays do not match the configuration; the message names the file.
         """
-        config_path, default_arrays = cls._paths(path)
-        try:
-            config = json.loads(config_path.read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise PrefixStatsFileError(config_path, "no such config file (save() writes one next "
-                                       "to the arrays)") from None
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise PrefixStatsFileError(config_path, f"not a readable JSON config "
-                                       f"({type(exc).__name__}: {exc})") from None
-        if not isinstance(config, dict) or config.get("format") != _FORMAT:
-            got = config.get("format") if isinstance(config, dict) else type(config).__name__
-            raise PrefixStatsFileError(config_path, f"not a prefix-statistics source config "
-                                       f"(expected format {_FORMAT!r}, got {got!r})")
-        if config.get("version") != _FORMAT_VERSION:
-            raise PrefixStatsFileError(config_path, f"format version {config.get('version')!r} is "
-                                       f"not supported (this code reads {_FORMAT_VERSION})")
+        config_path, _ = cls._paths(path)
+        config = read_config(config_path, PrefixStatsFileError, _FORMAT, _FORMAT_VERSION,
+                             "a prefix-statistics source config", "save() writes one next to the arrays")
         kind = config.get("source")
         if kind not in _SOURCE_CLASSES:
             raise PrefixStatsFileError(config_path, f"unknown source class {kind!r}; expected one "
@@ -1161,7 +1145,7 @@ class PrefixSequenceSource(EvidenceSource):
             C = fitted["n_features_in_"]
             model_kind = fitted["model"]
             meta = fitted["model_meta"]
-            arrays_path = config_path.parent / config["arrays"]
+            arrays_name = config["arrays"]
         except (KeyError, TypeError, ValueError) as exc:
             raise PrefixStatsFileError(config_path, f"incomplete or invalid config "
                                        f"({type(exc).__name__}: {exc})") from None
@@ -1173,17 +1157,7 @@ class PrefixSequenceSource(EvidenceSource):
         if not _is_int(C) or C < 1 or model_kind not in _BACKENDS or not isinstance(meta, dict):
             raise PrefixStatsFileError(config_path, f"invalid fitted state: n_features_in_={C!r}, "
                                        f"model={model_kind!r}")
-        if Path(config["arrays"]).name != config["arrays"]:
-            raise PrefixStatsFileError(config_path, f"the arrays file must lie beside the config; "
-                                       f"got {config['arrays']!r}")
-        try:
-            with np.load(arrays_path, allow_pickle=False) as npz:
-                arrays = {k: npz[k] for k in npz.files}
-        except FileNotFoundError:
-            raise PrefixStatsFileError(arrays_path, "no such arrays file") from None
-        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
-            raise PrefixStatsFileError(arrays_path, f"not a readable .npz without pickled objects "
-                                       f"({type(exc).__name__}: {exc})") from None
+        arrays_path, arrays = read_arrays(config_path, arrays_name, PrefixStatsFileError)
         F = 5 * C + int(bool(src.time_feature))
         src.n_features_in_ = int(C)
         src.feature_mean_ = _array(arrays, "feature_mean", arrays_path, np.float64, (F,))

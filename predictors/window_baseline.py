@@ -52,13 +52,13 @@ from __future__ import annotations
 import json
 import math
 import os
-import zipfile
 from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
 
 from evidence.files import atomic_write
+from predictors._files import file_pair, read_arrays, read_config
 from predictors.exceptions import PredictorError, _FileError
 from predictors.preprocess import infer_lengths
 
@@ -544,10 +544,7 @@ class WindowBaseline:
     # -- files ---------------------------------------------------------------------------------
     @staticmethod
     def _paths(path: str | os.PathLike[str]) -> tuple[Path, Path]:
-        path = Path(path)
-        if path.suffix in (".json", ".npz"):
-            return path.with_suffix(".json"), path.with_suffix(".npz")
-        return path / "window_baseline.json", path / "window_baseline.npz"
+        return file_pair(path, "window_baseline")
 
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Write the fitted detector: a JSON config and an ``.npz`` of arrays, no pickle.
@@ -580,21 +577,8 @@ class WindowBaseline:
             do not match the config; naming the file.
         """
         config_path, _ = cls._paths(path)
-        try:
-            config = json.loads(config_path.read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise WindowBaselineFileError(config_path, "no such config file") from None
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise WindowBaselineFileError(config_path, f"not a readable JSON config "
-                                          f"({type(exc).__name__}: {exc})") from None
-        if not isinstance(config, dict) or config.get("format") != _FORMAT:
-            got = config.get("format") if isinstance(config, dict) else type(config).__name__
-            raise WindowBaselineFileError(config_path, f"not a window-baseline config (expected "
-                                          f"format {_FORMAT!r}, got {got!r})")
-        if config.get("version") != _FORMAT_VERSION:
-            raise WindowBaselineFileError(config_path, f"format version "
-                                          f"{config.get('version')!r} is not supported (this "
-                                          f"code reads {_FORMAT_VERSION})")
+        config = read_config(config_path, WindowBaselineFileError, _FORMAT, _FORMAT_VERSION,
+                             "a window-baseline config")
         try:
             det = cls(**config["params"])
             fitted = config["fitted"]
@@ -604,18 +588,7 @@ class WindowBaseline:
         except (KeyError, TypeError, ValueError) as exc:
             raise WindowBaselineFileError(config_path, f"incomplete or invalid config "
                                           f"({type(exc).__name__}: {exc})") from None
-        if not isinstance(name, str) or Path(name).name != name:
-            raise WindowBaselineFileError(config_path, f"the arrays file must lie beside the "
-                                          f"config; got {name!r}")
-        arrays_path = config_path.parent / name
-        try:
-            with np.load(arrays_path, allow_pickle=False) as npz:
-                arrays = {key: npz[key] for key in npz.files}
-        except FileNotFoundError:
-            raise WindowBaselineFileError(arrays_path, "no such arrays file") from None
-        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
-            raise WindowBaselineFileError(arrays_path, f"not a readable .npz without pickled "
-                                          f"objects ({type(exc).__name__}: {exc})") from None
+        arrays_path, arrays = read_arrays(config_path, name, WindowBaselineFileError)
         F = 5 * C
         classes = arrays.get("classes")
         ok_classes = (classes is not None and classes.ndim == 1 and classes.dtype.kind in "iu"
