@@ -476,6 +476,15 @@ def _run_strided(kernel: Callable[..., None], args: tuple, n_items: int, n_threa
             f.result()
 
 
+def _padded(x: Any, name: str, owner: str) -> np.ndarray:
+    """``x`` as a non-empty float64 ``(N, L_max, C)`` array of NaN-padded sequences (not yet checked finite)."""
+    a = np.asarray(x, dtype=np.float64)
+    if a.ndim != 3 or 0 in a.shape:
+        raise ValueError(f"The {name!r} parameter of {owner} must be a non-empty (N, L_max, C) "
+                         f"array. Got shape {a.shape} instead.")
+    return a
+
+
 def _lengths(lengths: Any, n: int, l_max: int, owner: str, item: str) -> np.ndarray:
     """Validated lengths of ``n`` padded sequences (all ``l_max`` when None)."""
     if lengths is None:
@@ -690,10 +699,7 @@ def prefix_distances_many(queries: Any, lengths: Any, templates: Any, *, open_en
            [[ 0.,  0.,  0.]]])
     """
     owner = "predictors.dtw.prefix_distances_many"
-    q = np.asarray(queries, dtype=np.float64)
-    if q.ndim != 3 or 0 in q.shape:
-        raise ValueError(f"The 'queries' parameter of {owner} must be a non-empty (N, L_max, C) "
-                         f"array. Got shape {q.shape} instead.")
+    q = _padded(queries, "queries", owner)
     n, l_max, channels = q.shape
     lens = _lengths(lengths, n, l_max, owner, "query")
     keep = np.arange(l_max)[None, :] < lens[:, None]

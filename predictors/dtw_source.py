@@ -215,10 +215,7 @@ class DTWSource(EvidenceSource):
             ``self``, fitted.
         """
         owner = "DTWSource.fit"
-        X = np.asarray(X, dtype=np.float64)
-        if X.ndim != 3 or 0 in X.shape:
-            raise ValueError(f"The 'X' parameter of {owner} must be a non-empty (N, L_max, C) "
-                             f"array. Got shape {X.shape} instead.")
+        X = dtw._padded(X, "X", owner)
         n, l_max, _ = X.shape
         y = np.asarray(y)
         k_classes = len(self.frame)
