@@ -2,7 +2,7 @@
 
 Nothing in either file is executed on load (JSON, and ``numpy.load(allow_pickle=False)``). The
 models that write such a pair (``prefix_stats``, ``window_baseline``; ``lstm`` for its config)
-find and read it with these helpers, so a file that is missing, unreadable, of another format or
+find, write and read it with these helpers, so a file that is missing, unreadable, of another format or
 version, or whose arrays file points elsewhere fails the same way everywhere: ``error(path,
 message)``, an error class of :mod:`predictors.exceptions` that names the file.
 """
@@ -17,7 +17,9 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["file_pair", "read_config", "read_arrays"]
+from evidence.files import atomic_write
+
+__all__ = ["file_pair", "write_pair", "read_config", "read_arrays"]
 
 
 def file_pair(path: str | os.PathLike[str], stem: str) -> tuple[Path, Path]:
@@ -26,6 +28,23 @@ def file_pair(path: str | os.PathLike[str], stem: str) -> tuple[Path, Path]:
     if path.suffix in (".json", ".npz"):
         return path.with_suffix(".json"), path.with_suffix(".npz")
     return path / f"{stem}.json", path / f"{stem}.npz"
+
+
+def write_pair(config_path: Path, arrays_path: Path, config: dict[str, Any], arrays: dict[str, np.ndarray],
+               owner: str) -> Path:
+    """Write ``arrays`` (``.npz``) and then ``config`` (JSON) atomically, folders created; the config's path.
+
+    The config is serialised first, so one that JSON cannot hold (an error naming ``owner``) leaves
+    no file behind; the arrays go first, so a config on disk always has its arrays.
+    """
+    try:
+        text = json.dumps(config, indent=1)
+    except TypeError as exc:
+        raise TypeError(f"{owner} cannot be saved: its parameters must be JSON-serialisable "
+                        f"(frame hypotheses as str): {exc}") from None
+    atomic_write(arrays_path, lambda f: np.savez(f, **arrays), parents=True)
+    atomic_write(config_path, lambda f: f.write(text.encode("utf-8")), parents=True)
+    return config_path
 
 
 def read_config(config_path: Path, error: Any, fmt: str, version: int, what: str,

@@ -60,7 +60,6 @@ True
 
 from __future__ import annotations
 
-import json
 import math
 import numbers
 import os
@@ -70,10 +69,9 @@ from typing import Any
 
 import numpy as np
 
-from evidence.files import atomic_write
 from evidence import Frame, Mass
 from evidence.exceptions import NotFittedError
-from predictors._files import file_pair, read_arrays, read_config
+from predictors._files import file_pair, read_arrays, read_config, write_pair
 from predictors.exceptions import PredictorError, _FileError
 from predictors.preprocess import _fit_lengths
 from evidence.sources import EvidenceSource, FusionState, as_mask
@@ -1094,7 +1092,6 @@ class PrefixSequenceSource(EvidenceSource):
         """
         self._require_fitted("save")
         config_path, arrays_path = self._paths(path)
-        config_path.parent.mkdir(parents=True, exist_ok=True)
         meta, model_arrays = self._model.to_files()
         arrays = {"feature_mean": self.feature_mean_, "feature_scale": self.feature_scale_,
                   "classes": self.classes_, **{f"model.{k}": v for k, v in model_arrays.items()}}
@@ -1102,14 +1099,7 @@ class PrefixSequenceSource(EvidenceSource):
                   "arrays": arrays_path.name, "params": self._json_params(),
                   "fitted": {"n_features_in_": self.n_features_in_, "n_samples_": self.n_samples_,
                              "model": self._model.kind, "model_meta": meta}}
-        try:
-            text = json.dumps(config, indent=1)
-        except TypeError as exc:
-            raise TypeError(f"{self._owner} {self.name!r} cannot be saved: its parameters must be "
-                            f"JSON-serialisable (frame hypotheses as str): {exc}") from None
-        atomic_write(arrays_path, lambda f: np.savez(f, **arrays))
-        atomic_write(config_path, lambda f: f.write(text.encode("utf-8")))
-        return config_path
+        return write_pair(config_path, arrays_path, config, arrays, f"{self._owner} {self.name!r}")
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> PrefixSequenceSource:

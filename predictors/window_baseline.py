@@ -49,7 +49,6 @@ True
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from pathlib import Path
@@ -57,8 +56,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from evidence.files import atomic_write
-from predictors._files import file_pair, read_arrays, read_config
+from predictors._files import file_pair, read_arrays, read_config, write_pair
 from predictors.exceptions import PredictorError, _FileError
 from predictors.preprocess import infer_lengths
 
@@ -561,10 +559,7 @@ class WindowBaseline:
                   "params": self.get_params(),
                   "fitted": {"n_classes_": self.n_classes_, "n_channels_": self.n_channels_,
                              "n_frames_": self.n_frames_}}
-        text = json.dumps(config, indent=1)
-        atomic_write(arrays_path, lambda f: np.savez(f, **arrays), parents=True)
-        atomic_write(config_path, lambda f: f.write(text.encode("utf-8")), parents=True)
-        return config_path
+        return write_pair(config_path, arrays_path, config, arrays, "WindowBaseline")
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> WindowBaseline:
