@@ -27,6 +27,7 @@ only when asked for. This module knows nothing of models or metrics.
 
 from __future__ import annotations
 
+import sys
 import warnings
 
 from collections.abc import Callable, Sequence
@@ -51,13 +52,33 @@ def _call(fn: Callable[..., Any], has_shared: bool, shared: Any, item: Any) -> A
     return fn(shared, item) if has_shared else fn(item)
 
 
+def _stderr_is_terminal() -> bool:
+    try:
+        return bool(sys.stderr.isatty())
+    except (AttributeError, ValueError):        # replaced or closed stderr
+        return False
+
+
 def _make_progress(progress: bool | Progress | None, total: int, label: str, transient: bool
                    ) -> tuple[Progress | None, Callable[[], None]]:
-    """A callback and a closer; ``True`` draws a rich progress bar on stderr."""
+    """A callback and a closer; ``True`` draws a rich progress bar on stderr, or, when
+    stderr is not a terminal (a log file, CI), writes one plain line per finished job
+    (a rich bar would show nothing there until the end)."""
     if progress is None or progress is False:
         return None, lambda: None
     if callable(progress):
         return progress, lambda: None
+    if progress is True and not _stderr_is_terminal():
+        import time
+
+        t0 = time.perf_counter()
+
+        def line(done: int, _total: int) -> None:
+            s = time.perf_counter() - t0
+            print(f"{label}: {done}/{total} done ({100 * done / max(total, 1):.0f} %), "
+                  f"{s / 60:.1f} min", file=sys.stderr, flush=True)
+
+        return line, lambda: None
     if progress is True:
         from rich.progress import Progress as RichProgress
 

@@ -115,3 +115,11 @@ def test_cross_validate_on_a_process_cluster():
         got = cross_validate(NearestCentroid, seg, backend="dask", scheduler=c.scheduler_address)
     np.testing.assert_array_equal(got.predictions(len(seg)),
                                   cross_validate(NearestCentroid, seg).predictions(len(seg)))
+
+
+def test_progress_without_a_terminal_writes_one_line_per_job(capsys):
+    # pytest's captured stderr is not a terminal: a rich bar would print nothing until the end
+    assert run_folds(abs, [-1, -2, -3], progress=True, label="folds") == [1, 2, 3]
+    lines = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("folds:")]
+    assert [ln.split(" done")[0] for ln in lines] == ["folds: 1/3", "folds: 2/3", "folds: 3/3"]
+    assert lines[-1].split("(")[1].startswith("100 %")
