@@ -462,11 +462,19 @@ class _Source:
     intercept: np.ndarray | None = None
     classes: np.ndarray | None = None
     trees: Any = None
+    _index: dict = field(default_factory=dict, repr=False, compare=False)
 
     def feature_index(self, C: int, n_windows: int) -> np.ndarray:
-        """Columns of the stacked window statistics ``(T, n_windows · 5C)`` it reads."""
-        per = [w * 5 * C + s * C + self.columns for w in range(n_windows) for s in range(5)]
-        return np.concatenate(per)
+        """Columns of the stacked window statistics ``(T, n_windows · 5C)`` it reads
+        (computed once per layout: the streaming step asks for it every frame)."""
+        key = (int(C), int(n_windows))
+        got = self._index.get(key)
+        if got is None:
+            per = [w * 5 * C + s * C + self.columns for w in range(n_windows)
+                   for s in range(5)]
+            got = self._index[key] = np.concatenate(per)
+            got.setflags(write=False)
+        return got
 
     def proba(self, F: np.ndarray, k: int) -> np.ndarray:
         Z = (F - self.mean) / self.scale
@@ -490,6 +498,32 @@ def _window_stats_one(x: np.ndarray, windows: Sequence[int]) -> np.ndarray:
     from predictors.window_baseline import _one_recording
 
     return np.concatenate([_one_recording(x, int(w)) for w in windows], axis=1)
+
+
+def _last_window_stats(x: np.ndarray, w: int) -> np.ndarray:
+    """The last row of ``predictors.window_baseline._one_recording(x, w)``, (5C,), computed
+    for that row alone (O(C·w) instead of O(T·C·w)): the same padded sliding view, one
+    window, the same reductions in the same order, so the same bits (tested against
+    ``_one_recording``). What :meth:`ContinuousFusion.step` needs per frame."""
+    from predictors.window_baseline import _hold
+
+    C = x.shape[1]
+    padded = np.concatenate([np.full((w - 1, C), np.nan), _hold(x)], axis=0)[-w:]
+    v = np.lib.stride_tricks.sliding_window_view(padded, w, axis=0)  # (1, C, w), a view
+    ok = ~np.isnan(v)
+    n = ok.sum(axis=-1)
+    seen = n > 0
+    safe_n = np.maximum(n, 1)
+    mean = np.sum(v, axis=-1, where=ok) / safe_n
+    dev = np.where(ok, v - mean[..., None], 0.0)
+    std = np.sqrt(np.sum(dev * dev, axis=-1) / safe_n)
+    lo = np.min(v, axis=-1, where=ok, initial=np.inf)
+    hi = np.max(v, axis=-1, where=ok, initial=-np.inf)
+    first = np.take_along_axis(v, np.argmax(ok, axis=-1)[..., None], axis=-1)[..., 0]
+    delta = v[..., -1] - first
+    out = np.stack([mean, std, lo, hi, delta], axis=1)  # (1, 5, C)
+    out[np.broadcast_to(~seen[:, None, :], out.shape)] = np.nan
+    return out.reshape(5 * C)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -876,7 +910,7 @@ class ContinuousFusion:
             parts = []
             for w in self.windows_:
                 win = buf[i, buf.shape[1] - min(n, w):]
-                parts.append(_window_stats_one(win, [w])[-1])
+                parts.append(_last_window_stats(win, w))
             F[i] = np.concatenate(parts)
         drop = np.stack([np.isnan(x[:, g]).all(axis=1) for g in self._sensor_groups()], axis=1)
         values = self._masses_from(F, drop, self._sources, self.n_classes)

@@ -299,3 +299,19 @@ def test_no_test_subject_reaches_any_fit(tiny_file, monkeypatch):
         for r in np.flatnonzero(recs.subject == s):
             x = recs.frames(int(r))[:50]
             assert not any(np.array_equal(row[:50], x, equal_nan=True) for row in X)
+
+
+def test_the_steps_window_statistics_are_the_batch_ones_to_the_bit():
+    """ContinuousFusion.step computes the last row of the window statistics alone; it must be
+    the bits of predictors.window_baseline._one_recording's last row (so step = run holds
+    however the trees split)."""
+    from earlyturn.continuous import _last_window_stats
+    from predictors.window_baseline import _one_recording
+
+    rng = np.random.default_rng(0)
+    for C in (1, 4, 17):
+        for w in (1, 2, 10, 40):
+            for n in range(1, w + 1):
+                x = rng.normal(size=(n, C)) * 10 ** rng.uniform(-3, 3)
+                x[rng.random(x.shape) < 0.25] = np.nan
+                np.testing.assert_array_equal(_last_window_stats(x, w), _one_recording(x, w)[-1])
