@@ -52,14 +52,16 @@ from evidence.sources import EvidenceSource, FusionState, as_mask, vacate
 __all__ = ["WorkflowContext", "history_codes"]
 
 
-def history_codes(frame: Any, delivered: list[list[str]], width: int | None = None
-                  ) -> np.ndarray:
+def history_codes(frame: Any, delivered: list[list[str]], width: int | None = None,
+                  background: bool = True) -> np.ndarray:
     """Delivered-instrument histories as the source's input rows ``(N, H)``.
 
     ``delivered[i]`` is the list of instrument names delivered before item
-    ``i``; every name must be a hypothesis of ``frame`` other than the first.
+    ``i``; every name must be a hypothesis of ``frame`` other than the first
+    (any hypothesis with ``background=False``).
     """
     names = list(frame)
+    lo = 1 if background else 0
     h = max([len(d) for d in delivered] + [0]) if width is None else int(width)
     out = np.full((len(delivered), max(h, 1)), -1, dtype=np.int64)
     for i, d in enumerate(delivered):
@@ -67,9 +69,9 @@ def history_codes(frame: Any, delivered: list[list[str]], width: int | None = No
             raise ValueError(f"history_codes: item {i} has {len(d)} deliveries; width is "
                              f"{out.shape[1]}.")
         for j, name in enumerate(d):
-            if name not in names[1:]:
+            if name not in names[lo:]:
                 raise ValueError(f"history_codes: item {i} names {name!r}, which is not an "
-                                 f"instrument of the frame {names[1:]}.")
+                                 f"instrument of the frame {names[lo:]}.")
             out[i, j] = names.index(name)
     return out
 
@@ -85,13 +87,17 @@ class WorkflowContext(EvidenceSource):
         instruments, matched to the procedure's instruments by name.
     procedure : Procedure, optional
         Default: :func:`context.workflow.abdominal_incision_closure`.
+    background : bool, default True
+        Whether ``frame[0]`` is the background. False: every hypothesis is an
+        instrument (the task "which instrument, given that a request comes"),
+        the focal set is ``A`` alone and history codes index ``0 .. k-1``.
     """
 
     streaming = True
     learned = True
 
     def __init__(self, name: str = "workflow", frame: Any = None,
-                 procedure: Procedure | None = None) -> None:
+                 procedure: Procedure | None = None, background: bool = True) -> None:
         from evidence import Frame
 
         if not isinstance(name, str) or not name:
@@ -103,9 +109,14 @@ class WorkflowContext(EvidenceSource):
         if procedure is not None and not isinstance(procedure, Procedure):
             raise TypeError(f"The 'procedure' parameter of WorkflowContext must be a "
                             f"context.workflow.Procedure or None. Got {procedure!r}.")
+        if not isinstance(background, bool):
+            raise TypeError(f"The 'background' parameter of WorkflowContext must be a bool. Got "
+                            f"{background!r}.")
         self.name = name
         self.frame = frame
         self.procedure = procedure
+        self.background = background
+        self._first = 1 if background else 0
         self._proc = procedure if procedure is not None else abdominal_incision_closure()
         self._cache: dict[tuple[int, ...], int | None] = {}
 
@@ -119,18 +130,19 @@ class WorkflowContext(EvidenceSource):
         key = tuple(int(v) for v in np.asarray(history).ravel() if v >= 0)
         if key not in self._cache:
             names = self._names()
-            bad = [v for v in key if not 1 <= v < len(names)]
+            lo = self._first
+            bad = [v for v in key if not lo <= v < len(names)]
             if bad:
                 raise ValueError(f"WorkflowContext {self.name!r}: history codes must index the "
-                                 f"frame's instruments 1..{len(names) - 1} (or be -1 padding); "
-                                 f"got {bad}.")
+                                 f"frame's instruments {lo}..{len(names) - 1} (or be -1 "
+                                 f"padding); got {bad}.")
             nxt = self._proc.next_after([names[v] for v in key])
             if nxt is None:
                 self._cache[key] = None
             else:
-                bits = 1
+                bits = 1 if self.background else 0
                 for inst in nxt:
-                    if inst in names[1:]:
+                    if inst in names[lo:]:
                         bits |= 1 << names.index(inst)
                 self._cache[key] = bits
         return self._cache[key]
@@ -171,7 +183,7 @@ class WorkflowContext(EvidenceSource):
                              f"0..{len(self.frame) - 1}; got {np.unique(yy)[:8].tolist()}.")
         hits = n = 0
         for h, lab in zip(first, yy):
-            if lab == 0:
+            if lab == 0 and self.background:
                 continue
             f = self.focal(h)
             if f is None:
@@ -197,7 +209,7 @@ class WorkflowContext(EvidenceSource):
         for u, row in enumerate(uniq):
             f = self.focal(row)
             sel = inv.reshape(-1) == u
-            if f is None or f == self.frame.full:
+            if f is None or f == 0 or f == self.frame.full:
                 out[sel, self.frame.full] = 1.0
             else:
                 out[sel, f] = r
@@ -228,7 +240,8 @@ class WorkflowContext(EvidenceSource):
         return Mass(self.frame, vacate(vals, m), validate=False)
 
     def __repr__(self) -> str:
-        return f"WorkflowContext(name={self.name!r}, procedure={self.procedure!r})"
+        extra = "" if self.background else ", background=False"
+        return f"WorkflowContext(name={self.name!r}, procedure={self.procedure!r}{extra})"
 
     @classmethod
     def conformance_example(cls) -> tuple[EvidenceSource, dict[str, Any]]:

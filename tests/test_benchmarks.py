@@ -128,3 +128,38 @@ def test_soak_live_runs_a_short_session_with_faults_and_writes_its_results(tmp_p
     assert r["rss"]["judged"] is False and r["verdicts"]["memory flat"] is None
     md = (tmp_path / "soak_live.md").read_text()
     assert md.startswith("# Soak") and "2 cores shared" in md and "MiB/hour" in md
+
+
+def test_workflow_benchmark_runs_on_a_small_file_and_the_workflow_helps(tmp_path):
+    """workflow_context.py on synthetic trials drawn from the procedure: sensors that carry
+    no instrument information, so whatever the fused result gains over them is the
+    workflow's; the JSON and Markdown are written."""
+    import json
+
+    import numpy as np
+
+    from context.workflow import abdominal_incision_closure
+    from predictors.segments import Segments
+
+    rng = np.random.default_rng(0)
+    proc = abdominal_incision_closure()
+    rows = []
+    for s in range(4):
+        for trial in range(2):
+            rows += [(f"sub-{s}", trial + 1, i) for _, i in proc.sample_requests(rng)]
+    n = len(rows)
+    seg = Segments(X=rng.normal(size=(n, 6, 3)), lengths=np.full(n, 6), y=np.ones(n, int),
+                   subject=np.array([r[0] for r in rows]), trial=np.array([r[1] for r in rows]),
+                   instrument=np.array([r[2] for r in rows]),
+                   channels=np.array(["a.x", "a.y", "b.x"]), sensors=np.array(["a", "a", "b"]),
+                   frame_rate=20.0)
+    path = seg.save(tmp_path / "trials.npz")
+    out = tmp_path / "res"
+    text = _run("workflow_context.py", "--segments", str(path), "--quick", "--out", str(out))
+    assert "Which instrument" in text
+    res = json.loads((out / "workflow_context.json").read_text())
+    assert (out / "workflow_context.md").exists() and res["folds"] == 3
+    for tau in ("0.1", "1.0"):
+        by = res["by_tau"]
+        assert by["fused"][tau]["accuracy"] > by["sensors"][tau]["accuracy"] + 0.2
+    assert min(res["reliability"]) > 0.9          # the trials follow the procedure

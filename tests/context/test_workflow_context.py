@@ -99,3 +99,17 @@ def test_errors():
 def test_conformance():
     src, kwargs = WorkflowContext.conformance_example()
     check_source(src, **kwargs)
+
+
+def test_without_a_background_the_focal_set_is_the_allowed_instruments():
+    frame = Frame(list(INSTRUMENTS))
+    hist = history_codes(frame, [["scalpel"], ["scalpel"], []], background=False)
+    src = WorkflowContext(frame=frame, background=False).fit(hist[:, None, :],
+                                                             np.array([4, 0, 0]))
+    assert src.n_requests_ == 3 and src.reliability_ == pytest.approx((2 + 1) / (3 + 2))
+    m = src.evaluate(hist[:1, None, :])
+    allowed = frame.mask(("hemostat", "scissors"))
+    np.testing.assert_allclose(m.values[0, 0, allowed], src.reliability_)
+    np.testing.assert_allclose(m.values[0, 0, frame.full], 1 - src.reliability_)
+    with pytest.raises(ValueError, match="instruments 0..5"):
+        src.evaluate(np.array([[[6]]]))
