@@ -120,11 +120,24 @@ class TemporalRecursion(EvidenceSource):
     def _transform(self, prev: Any, shape: tuple[int, ...], mask: Any, owner: str) -> Any:
         from evidence import Mass
         if prev is None:
+            if len(self.frame) > 20:     # a frame held as focal sets only: the sparse vacuous mass
+                from evidence import SparseMass
+                return SparseMass.vacuous(self.frame, shape)
             vals = np.zeros(shape + (self.frame.size,))
             vals[..., -1] = 1.0
             return Mass(self.frame, vals, validate=False)
+        from evidence import SparseMass
+        if isinstance(prev, SparseMass) and prev.frame == self.frame:
+            # a large frame's fused mass (focal sets): the same discount, without the 2**n values
+            if prev.batch_shape != shape:
+                raise ValueError(f"{owner}: state.previous must have batch shape {shape}. Got {prev.batch_shape}.")
+            m = as_mask(mask, shape, owner)
+            m = np.zeros(shape, dtype=bool) if m is None else m
+            r = np.where(m, 0.0, 1.0 if self.passthrough else float(self.reliability))
+            return prev if not m.any() and self.passthrough else prev.discount(r)
         if not isinstance(prev, Mass) or prev.frame != self.frame:
-            raise TypeError(f"{owner}: state.previous must be a Mass on {self.frame!r}. Got {prev!r}.")
+            raise TypeError(f"{owner}: state.previous must be a Mass or SparseMass on {self.frame!r}. "
+                            f"Got {prev!r}.")
         if prev.batch_shape != shape:
             raise ValueError(f"{owner}: state.previous must have batch shape {shape}. Got {prev.batch_shape}.")
         vals = prev.values

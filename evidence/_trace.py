@@ -232,28 +232,34 @@ class Trace:
         suffix = path.suffix.lower()
         if suffix not in (".npz", ".csv"):
             raise ValueError(f"The 'path' parameter of Trace.save must end in .npz or .csv. Got {str(path)!r}.")
-        if isinstance(self.fused, SparseMass):
+        if suffix == ".csv" and self._is_sparse():
             raise ValueError(
                 f"Trace.save: this trace holds sparse masses (evidence.SparseMass, a frame of {len(self.frame)} "
-                "hypotheses), and the trace file format stores dense masses (one value per subset). Save "
-                "trace.fused.focal, trace.fused.values and trace.conflict yourself, e.g. with numpy.savez, or "
-                "convert with trace.fused.to_dense() where the frame is small.")
+                "hypotheses), and the CSV has one column per subset of the frame; save it as .npz, which "
+                f"stores each mass's focal sets and values. Got {str(path)!r}.")
         from evidence.files import atomic_write
 
         if suffix == ".npz":
             return atomic_write(path, self._write_npz)
         return atomic_write(path, lambda fh: fh.write(self._csv_text().encode("utf-8")))
 
+    def _is_sparse(self) -> bool:
+        return isinstance(self.fused, SparseMass) or any(
+            isinstance(m, SparseMass) for m in self.sources.values())
+
     def _write_npz(self, fh: Any) -> None:
         arrays: dict[str, np.ndarray] = {
             "meta": np.array(json.dumps(self._meta())),
-            "fused": self.fused.values,
             "conflict": self.conflict,
             "present": self.present,
             "decision": self.decision,
         }
-        for i, s in enumerate(self.source_names):
-            arrays[f"source_{i}"] = self.sources[s].values
+        # a sparse mass is its focal sets (uint64 bitmasks) beside its values
+        for key, m in [("fused", self.fused)] + [(f"source_{i}", self.sources[s])
+                                                 for i, s in enumerate(self.source_names)]:
+            arrays[key] = m.values
+            if isinstance(m, SparseMass):
+                arrays[f"{key}_focal"] = m.focal
         np.savez(fh, **arrays)
 
     def _columns(self) -> list[str]:
@@ -305,8 +311,14 @@ class Trace:
                 cls._check_meta(meta, path)
                 frame = Frame(meta["hypotheses"])
                 names = meta["sources"]
-                sources = {s: Mass(frame, z[f"source_{i}"]) for i, s in enumerate(names)}
-                return cls(frame, names, Mass(frame, z["fused"]), z["conflict"], sources, z["present"],
+
+                def mass(key: str) -> Mass | SparseMass:
+                    if f"{key}_focal" in z.files:
+                        return SparseMass(frame, z[f"{key}_focal"], z[key])
+                    return Mass(frame, z[key])
+
+                sources = {s: mass(f"source_{i}") for i, s in enumerate(names)}
+                return cls(frame, names, mass("fused"), z["conflict"], sources, z["present"],
                            z["decision"], meta["conflict_threshold"], meta["decision_method"],
                            None if meta["lengths"] is None else np.asarray(meta["lengths"]))
         if suffix == ".csv":

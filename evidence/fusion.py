@@ -27,7 +27,9 @@ hypotheses can take), the run goes through the sparse engine: the other
 sources' dense masses are converted, and the discounting, the combination
 nodes (``dempster``, ``conjunctive``, ``disjunctive``, ``yager``,
 ``average``) and ``K`` work on focal sets; the trace holds sparse masses.
-The recursion (a recursive source) has no sparse route and is refused.
+A recursive source runs there frame by frame (each frame's fused focal sets
+are the next frame's previous mass; no commonality of every subset is
+needed).
 
 This module runs sources; it does not find them (:mod:`evidence._registry`)
 or describe dropout (:mod:`evidence.dropout`). Its pieces live beside it:
@@ -198,11 +200,11 @@ class Fusion:
     input); the trace's masses are sparse. The nodes may use ``dempster``,
     ``conjunctive``, ``disjunctive``, ``yager`` and ``average``. A frame too
     large for even one dense mass (``2**n`` over ``evidence._fmt.DENSE_LIMIT``)
-    can only run so: another rule, or a recursive source, is refused when the
-    fusion is built; more than 64 hypotheses (the width of a focal set) too.
-    On a smaller frame, a recursive source with sparse masses is refused at
-    :meth:`run` / :meth:`step` (the recursion's routes need the commonality of
-    every subset).
+    can only run so: another rule is refused when the fusion is built; more
+    than 64 hypotheses (the width of a focal set) too. A recursive source runs
+    on sparse masses one frame at a time, in :meth:`run` as in :meth:`step`
+    (the dense engine's closed-form and scan routes need the commonality of
+    every subset; the sparse loop does not).
 
     Examples
     --------
@@ -298,11 +300,6 @@ class Fusion:
                 raise ValueError(
                     f"Fusion: node {node!r} uses the rule {self._rules[node]!r}, but a frame of {n} hypotheses is too "
                     f"large for dense masses and the sparse masses take the rules {list(SPARSE_RULES)} only.")
-        if self._recursive:
-            raise ValueError(
-                f"Fusion: the recursive source(s) {self._recursive!r} cannot run on a frame of {n} hypotheses: the "
-                "recursion's routes work on the dense commonalities of every subset (2**n values per frame), and "
-                "sparse masses have no recursion route.")
 
     # -- topology ----------------------------------------------------------------
     def _build_graph(self, topology: Any, rule: str, rules: Mapping[str, Any]) -> nx.DiGraph:
@@ -477,11 +474,6 @@ class Fusion:
     def _fuse_sparse(self, own: Mapping[str, SparseMass], where: str,
                      t0: int | None) -> tuple[SparseMass, np.ndarray]:
         """Discount, every node in order, and K: the sparse engine of one batch (a run, or a step)."""
-        if self._recursive:
-            raise ValueError(
-                f"{where}: the sources returned sparse masses, but the recursive source(s) {self._recursive!r} "
-                "need the dense engine: the recursion's routes work on the commonalities of every subset. Fuse "
-                "dense masses, or leave the recursion out of a sparse fusion.")
         vals: dict[str, SparseMass] = {f"discount:{n}": self._discounted_sparse(n, m) for n, m in own.items()}
         Ks: dict[str, Any] = {}
         for node in self._order:
@@ -659,7 +651,7 @@ class Fusion:
         raw = {s.name: s.evaluate(arrays.get(s.name), mask=columns[j], state=state)
                for j, s in enumerate(self.sources) if s.name not in self._recursive}
         if any(isinstance(m, SparseMass) for m in raw.values()):
-            return self._run_sparse(raw, mask, columns, shape, lead, L, initial)
+            return self._run_sparse(raw, mask, columns, shape, lead, L, initial, int(offset))
         for j, s in enumerate(self.sources):
             if s.name in self._recursive:
                 continue
@@ -711,8 +703,35 @@ class Fusion:
         return Trace._of_run(mask, self.frame, names, _wrap(self.frame, fused), conflict, sources, None, None,
                              self.conflict_threshold, self.decision, L)
 
+    def _run_sparse_recursion(self, own: dict[str, SparseMass], columns: np.ndarray, lead: tuple[int, ...],
+                              T: int, L: np.ndarray | None, offset: int, initial: Any
+                              ) -> tuple[SparseMass, np.ndarray]:
+        """The sparse engine with a recursion: one frame at a time, as :meth:`step` does; the
+        recursive sources' outputs join ``own`` (batch ``(*lead, T)``)."""
+        prev = None if initial is None else (initial if isinstance(initial, SparseMass)
+                                             else SparseMass.from_dense(initial))
+        ax = len(lead)
+        fused_t, k_t = [], []
+        rec: dict[str, list[SparseMass]] = {r: [] for r in self._recursive}
+        for t in range(T):
+            at = (Ellipsis, t)
+            frame_own = {n: m[at] for n, m in own.items()}
+            state = FusionState(t=int(offset) + t, lengths=L, previous=prev, offset=0, batch_shape=lead)
+            for j, s in enumerate(self.sources):
+                if s.name in rec:
+                    d = columns[j][at]
+                    m = self._check_sparse(s, s.step(None, dropped=d, state=state), lead, "step()", d)
+                    frame_own[s.name] = m
+                    rec[s.name].append(m)
+            f, k = self._fuse_sparse(frame_own, f"Fusion.run, frame {t}", None)
+            fused_t.append(f)
+            k_t.append(np.asarray(k))
+            prev = f
+        own.update({r: SparseMass.stack(v, axis=ax) for r, v in rec.items()})
+        return SparseMass.stack(fused_t, axis=ax), np.stack(k_t, axis=-1)
+
     def _run_sparse(self, raw: Mapping[str, Any], mask: np.ndarray, columns: np.ndarray, shape: tuple[int, ...],
-                    lead: tuple[int, ...], L: np.ndarray | None, initial: Any) -> Trace:
+                    lead: tuple[int, ...], L: np.ndarray | None, initial: Any, offset: int = 0) -> Trace:
         """:meth:`run` on sparse masses (some source returned a :class:`SparseMass`): the sparse engine."""
         if initial is not None and (not isinstance(initial, (Mass, SparseMass)) or initial.frame != self.frame
                                     or initial.batch_shape != lead):
@@ -720,7 +739,10 @@ class Fusion:
                              f"with batch shape {lead}. Got {initial!r}.")
         own = {s.name: self._check_sparse(s, raw[s.name], shape, "evaluate()", columns[j])
                for j, s in enumerate(self.sources) if s.name in raw}
-        fused, conflict = self._fuse_sparse(own, "Fusion.run", 0)
+        if self._recursive:
+            fused, conflict = self._run_sparse_recursion(own, columns, lead, shape[-1], L, offset, initial)
+        else:
+            fused, conflict = self._fuse_sparse(own, "Fusion.run", 0)
         names = self._names
         return Trace._of_run(mask, self.frame, names, fused, conflict, {s: own[s] for s in names}, None, None,
                              self.conflict_threshold, self.decision, L)

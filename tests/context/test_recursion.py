@@ -50,7 +50,7 @@ def test_undiscounted_recursion_locks_in_and_discount_lets_evidence_through():
 
 
 def test_wrong_previous_is_refused():
-    with pytest.raises(TypeError, match="state.previous must be a Mass on"):
+    with pytest.raises(TypeError, match="state.previous must be a Mass or SparseMass on"):
         TemporalRecursion().step(None, state=FusionState(t=1, previous=ev.Mass.vacuous(ev.Frame(["a", "b", "c"]))))
     with pytest.raises(ValueError, match="batch shape \\(2,\\)"):
         TemporalRecursion().step(None, state=FusionState(t=1, previous=ev.Mass.vacuous(F, (3,)), batch_shape=(2,)))

@@ -127,20 +127,29 @@ def test_what_the_sparse_engine_cannot_do_is_refused_clearly(tmp_path):
     big = ev.Frame([f"h{i}" for i in range(40)])
     with pytest.raises(ValueError, match=r"node 'fused' uses the rule 'pcr6'.*40 hypotheses.*sparse masses take"):
         ev.Fusion(big, [TopClass("a", big), TopClass("b", big)], rule="pcr6")
-    from context.recursion import TemporalRecursion
-    with pytest.raises(ValueError, match=r"recursive source\(s\) \['prev'\] cannot run on a frame of 40 hypotheses"):
-        ev.Fusion(big, [TopClass("a", big), TemporalRecursion("prev", big)])
     f65 = ev.Frame([f"h{i}" for i in range(65)])
     with pytest.raises(ev.InvalidFrameError, match=r"the frame has 65 hypotheses.*sparse one at 64"):
         ev.Fusion(f65, [TopClass("a", f65)])
     small = ev.Frame(["a", "b", "c"])
-    fusion = ev.Fusion(small, [TopClass("a", small), TemporalRecursion("prev", small)])
     x = {"a": _inputs(np.random.default_rng(0), (), 5, 3, ["a"])["a"]}
-    with pytest.raises(ValueError, match=r"Fusion.run: the sources returned sparse masses, but the recursive"):
-        fusion.run(x)
     trace = ev.Fusion(small, [TopClass("a", small)]).run(x)
-    with pytest.raises(ValueError, match=r"Trace.save: this trace holds sparse masses"):
-        trace.save(tmp_path / "t.npz")
+    with pytest.raises(ValueError, match=r"Trace.save: this trace holds sparse masses.*save it as \.npz"):
+        trace.save(tmp_path / "t.csv")
+    assert not (tmp_path / "t.csv").exists()
+
+
+@pytest.mark.parametrize("lead", [(), (2,)])
+def test_a_sparse_trace_round_trips_through_npz(tmp_path, lead):
+    big = ev.Frame([f"h{i}" for i in range(30)])
+    fusion = ev.Fusion(big, [TopClass("a", big), TopClass("b", big)])
+    x = _inputs(np.random.default_rng(1), lead, 7, 30, ["a", "b"])
+    trace = fusion.run(x)
+    assert isinstance(trace.fused, ev.SparseMass)
+    back = ev.Trace.load(trace.save(tmp_path / "t.npz"))
+    assert isinstance(back.fused, ev.SparseMass) and back.batch_shape == trace.batch_shape
+    assert back.allclose(trace, rtol=0, atol=0)
+    np.testing.assert_array_equal(back.fused.focal, trace.fused.focal)
+    np.testing.assert_array_equal(back.decision, trace.decision)
 
 
 def test_total_conflict_in_a_sparse_node_names_the_sources_and_the_frame():
@@ -182,3 +191,44 @@ def test_a_source_that_returns_the_wrong_thing_is_named():
         ev.Fusion(f, [TopClass("a", f), Wrong("w", "shape")]).run(x)
     with pytest.raises(ev.FrameMismatchError, match=r"source 'w'.evaluate\(\) returned a mass on"):
         ev.Fusion(f, [TopClass("a", f), Wrong("w", "frame")]).run(x)
+
+
+@pytest.mark.parametrize("lead", [(), (3,)])
+@pytest.mark.parametrize("reliability", [1.0, 0.7])
+def test_the_recursion_runs_on_sparse_masses_as_on_dense(lead, reliability):
+    """A recursion (the previous fused mass, discounted) on the sparse engine: run = run_streaming,
+    and on a frame small enough for both, the dense engine's result (its scan / closed form)."""
+    from context.recursion import TemporalRecursion
+
+    small = ev.Frame([f"h{i}" for i in range(6)])
+    rng = np.random.default_rng(3)
+    x = _inputs(rng, lead, 9, 6, ["a", "b"])
+    drop = rng.random(lead + (9, 3)) < 0.2
+    lengths = None if not lead else np.array([9, 6, 1])
+
+    def fusion(dense):
+        return ev.Fusion(small, [TopClass("a", small, dense=dense), TopClass("b", small, dense=dense),
+                                 TemporalRecursion("prev", small, reliability=reliability)])
+    sparse = fusion(False).run(x, dropout=drop, lengths=lengths)
+    assert isinstance(sparse.fused, ev.SparseMass)
+    assert sparse.allclose(fusion(False).run_streaming(x, dropout=drop, lengths=lengths), rtol=1e-12, atol=1e-12)
+    dense = fusion(True).run(x, dropout=drop, lengths=lengths)
+    assert isinstance(dense.fused, ev.Mass)
+    np.testing.assert_allclose(sparse.fused.to_dense().values, dense.fused.values, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(sparse.conflict, dense.conflict, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(sparse.sources["prev"].to_dense().values, dense.sources["prev"].values,
+                               rtol=1e-9, atol=1e-12)
+
+
+def test_the_recursion_runs_on_a_frame_too_large_for_dense_masses():
+    from context.recursion import TemporalRecursion
+
+    big = ev.Frame([f"h{i}" for i in range(40)])
+    x = _inputs(np.random.default_rng(4), (2,), 6, 40, ["a"])
+    f = ev.Fusion(big, [TopClass("a", big), TemporalRecursion.with_half_life(3.0, "prev", big)])
+    tr = f.run(x)
+    assert isinstance(tr.fused, ev.SparseMass) and tr.batch_shape == (2, 6)
+    assert tr.allclose(f.run_streaming(x), rtol=1e-12, atol=1e-12)
+    # the recursion accumulates: the fused mass of frame 5 is not the source's alone
+    alone = ev.Fusion(big, [TopClass("a", big)]).run(x)
+    assert not tr.fused[:, 5].allclose(alone.fused[:, 5])
