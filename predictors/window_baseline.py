@@ -164,10 +164,24 @@ def _hold(x: np.ndarray) -> np.ndarray:
 
 def _one_recording(x: np.ndarray, w: int) -> np.ndarray:
     """Window statistics of one recording ``x`` (T, C) -> (T, 5C)."""
-    T, C = x.shape
-    held = _hold(x)
-    padded = np.concatenate([np.full((w - 1, C), np.nan), held], axis=0)
-    v = np.lib.stride_tricks.sliding_window_view(padded, w, axis=0)  # (T, C, w), a view
+    return _stats_of_windows(_trailing_windows(x, w))
+
+
+def _trailing_windows(x: np.ndarray, w: int, last_only: bool = False) -> np.ndarray:
+    """The trailing windows of ``x`` (T, C) after the hold, a ``(T, C, w)`` view, NaN before frame 0.
+
+    With ``last_only``, the last frame's alone, ``(1, C, w)`` (a stream's step).
+    """
+    C = x.shape[1]
+    padded = np.concatenate([np.full((w - 1, C), np.nan), _hold(x)], axis=0)
+    if last_only:
+        padded = padded[-w:]
+    return np.lib.stride_tricks.sliding_window_view(padded, w, axis=0)
+
+
+def _stats_of_windows(v: np.ndarray) -> np.ndarray:
+    """:data:`STATISTICS` of windows ``v`` (rows, C, w), NaN ignored -> (rows, 5C); NaN where a window is all NaN."""
+    T, C = v.shape[0], v.shape[1]
     ok = ~np.isnan(v)
     n = ok.sum(axis=-1)
     seen = n > 0
