@@ -52,6 +52,10 @@ def _call(fn: Callable[..., Any], has_shared: bool, shared: Any, item: Any) -> A
     return fn(shared, item) if has_shared else fn(item)
 
 
+#: Seconds between two plain progress lines (stderr not a terminal).
+_PLAIN_EVERY = 10.0
+
+
 def _stderr_is_terminal() -> bool:
     try:
         return bool(sys.stderr.isatty())
@@ -72,11 +76,17 @@ def _make_progress(progress: bool | Progress | None, total: int, label: str, tra
         import time
 
         t0 = time.perf_counter()
+        last = [t0]
 
         def line(done: int, _total: int) -> None:
-            s = time.perf_counter() - t0
+            # at most one line per _PLAIN_EVERY seconds (the last job's always, once any
+            # was written): a short run stays silent, a long one is seen in its log
+            now = time.perf_counter()
+            if now - last[0] < _PLAIN_EVERY and not (done == total and last[0] > t0):
+                return
+            last[0] = now
             print(f"{label}: {done}/{total} done ({100 * done / max(total, 1):.0f} %), "
-                  f"{s / 60:.1f} min", file=sys.stderr, flush=True)
+                  f"{(now - t0) / 60:.1f} min", file=sys.stderr, flush=True)
 
         return line, lambda: None
     if progress is True:

@@ -117,8 +117,13 @@ def test_cross_validate_on_a_process_cluster():
                                   cross_validate(NearestCentroid, seg).predictions(len(seg)))
 
 
-def test_progress_without_a_terminal_writes_one_line_per_job(capsys):
+def test_progress_without_a_terminal_writes_plain_lines_at_most_every_few_seconds(capsys, monkeypatch):
     # pytest's captured stderr is not a terminal: a rich bar would print nothing until the end
+    import predictors.parallel as par
+
+    assert run_folds(abs, [-1, -2, -3], progress=True, label="folds") == [1, 2, 3]
+    assert "folds:" not in capsys.readouterr().err          # a short run stays silent
+    monkeypatch.setattr(par, "_PLAIN_EVERY", 0.0)
     assert run_folds(abs, [-1, -2, -3], progress=True, label="folds") == [1, 2, 3]
     lines = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("folds:")]
     assert [ln.split(" done")[0] for ln in lines] == ["folds: 1/3", "folds: 2/3", "folds: 3/3"]
