@@ -88,6 +88,9 @@ FORMAT = "earlyturn.segments/1"
 #: Columns that :meth:`Segments.groups` can group by.
 _GROUP_COLUMNS = ("subject", "trial", "y", "instrument")
 
+#: The most classes a segments file can have: a sparse mass's focal set is a uint64.
+MAX_CLASSES = 64
+
 
 class InvalidSegmentsError(PredictorError):
     """A segments file or array set that does not meet the format.
@@ -299,6 +302,11 @@ class Segments:
             i = int(np.flatnonzero(y < 0)[0])
             raise InvalidSegmentsError(f"must be class labels 0..K-1; got {int(y[i])} for "
                                        f"segment {i}", file, "y")
+        if self.class_names is None and y.size and int(y.max()) >= MAX_CLASSES:
+            i = int(np.argmax(y))
+            raise InvalidSegmentsError(f"must be class labels 0..K-1 with K <= {MAX_CLASSES} (a "
+                                       f"frame of evidence holds at most {MAX_CLASSES} "
+                                       f"hypotheses); got {int(y[i])} for segment {i}", file, "y")
         subject = _str_array(self.subject, "subject", n, file, allow_int=True)
         trial = _int_array(self.trial, "trial", n, file)
         instrument = _str_array(self.instrument, "instrument", n, file)

@@ -434,7 +434,15 @@ def test_evaluate_refuses_a_bad_segments_file_before_training_and_writes_nothing
 def test_labels_beyond_the_classes_present_are_refused_by_the_evaluation(tmp_path, case):
     from predictors.evaluation import EvaluationError, validate_for_evaluation
 
+    from predictors.segments import InvalidSegmentsError
+
     path, _ = _bad_segment_files(tmp_path)[case]
+    if case == "huge label":
+        # beyond the 64 classes a frame can hold, the file itself is refused, before any
+        # per-class work (naming 10**9 classes would need gigabytes)
+        with pytest.raises(InvalidSegmentsError, match=r"'y'.*0\.\.K-1 with K <= 64"):
+            Segments.load(path)
+        return
     with pytest.raises(EvaluationError, match=r"'y'.*0\.\.K-1"):
         validate_for_evaluation(Segments.load(path))
 
