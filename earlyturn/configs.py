@@ -68,6 +68,8 @@ __all__ = [
     "EvaluationConfig",
     "NAMED_CONFIGS",
     "MAIN_CONFIGS",
+    "TASK_CONFIGS",
+    "task_configs",
     "get_config",
     "config_names",
     "parse_feature_set",
@@ -381,6 +383,24 @@ NAMED_CONFIGS: dict[str, ModelConfig] = _named()
 MAIN_CONFIGS: tuple[str, ...] = ("fusion", "fusion_paper", "lstm", "dtw", "logistic", "boosting",
                                  "late_average")
 """The configurations of ``earlyturn run`` and ``earlyturn evaluate``."""
+
+#: The configurations of the other tasks of ``earlyturn run`` (``tasks.<name>`` of
+#: results.json): fewer and cheaper than the binary task's, so that the run keeps its budget.
+TASK_CONFIGS: dict[str, tuple[str, ...]] = {
+    "instrument": ("fusion_paper", "late_average", "lstm", "dtw"),
+}
+
+
+def task_configs(task: str, preset: str = "run") -> list[ModelConfig]:
+    """The configurations of another task of ``earlyturn run`` with a budget preset.
+
+    >>> [c.name for c in task_configs("instrument")]
+    ['fusion_paper', 'late_average', 'lstm', 'dtw']
+    """
+    if task not in TASK_CONFIGS:
+        raise ConfigError(f"The task of earlyturn.configs.task_configs must be one of "
+                          f"{sorted(TASK_CONFIGS)}; got {task!r} instead.")
+    return [budget(get_config(n), preset) for n in TASK_CONFIGS[task]]
 
 
 def config_names() -> list[str]:

@@ -38,6 +38,8 @@ __all__ = [
     "render",
     "plot_belief",
     "plot_confusion",
+    "task_entry",
+    "TASK_KEYS",
 ]
 
 RESULTS_FORMAT = "earlyturn.results/1"
@@ -155,6 +157,20 @@ def build_results(summary: dict[str, Any], dataset: dict[str, Any],
     doc["run"] = {"created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
                   "wall_seconds": summary.get("wall_seconds"), **(run or {})}
     return _plain(doc)
+
+
+#: The keys of a task's entry under ``tasks.<name>`` (the top level's layout).
+TASK_KEYS = ("title", "taus", "classes", "f1_kind", "dataset", "folds", "configs", "dropout",
+             "diagnostics", "chance", "significance", "run")
+
+
+def task_entry(doc: dict[str, Any], title: str) -> dict[str, Any]:
+    """A results document of another task (:func:`build_results`), as its entry under
+    ``tasks.<name>`` of the main document: the same layout, without the human baseline
+    and format."""
+    out = {"title": title}
+    out.update({k: doc[k] for k in TASK_KEYS if k in doc and k != "title"})
+    return out
 
 
 def write_results(doc: dict[str, Any], directory: str | Path) -> Path:
@@ -531,6 +547,30 @@ def _diagnostic_lines(doc: dict[str, Any]) -> list[str]:
     return lines
 
 
+def _task_lines(key: str, task: dict[str, Any]) -> list[str]:
+    """The section of another task (``tasks.<key>`` of results.json)."""
+    names = list(task.get("configs", {}))
+    classes = task.get("classes") or []
+    run = task.get("run") or {}
+    lines = [f"## Task `{key}`: {task.get('title', key)}{_tag(task)}", "",
+             f"Classes ({len(classes)}): " + ", ".join(f"`{c}`" for c in classes)
+             + f"; segments per class: {task.get('dataset', {}).get('per_class')}; "
+               f"`f1` is the {task.get('f1_kind', 'f1')}. In results.json under "
+               f"`tasks.{key}` (the top level's layout)."]
+    if run.get("note"):
+        lines[-1] += " " + run["note"]
+    lines.append("")
+    lines += _pooled_table(task, names)
+    lines += _f1_table(task, names, f"Task {key}")
+    lines += _early_table(task, names, f"Task {key}")
+    lines += _interval_lines(task, names)
+    lines += _class_lines(task, names)
+    if task.get("chance"):
+        lines += ["### " + line[3:] if line.startswith("## ") else line
+                  for line in _chance_lines(task)]
+    return lines
+
+
 def render_markdown(doc: dict[str, Any], figures: Sequence[str] = ()) -> str:
     """The Markdown report of a results document."""
     ds = doc["dataset"]
@@ -575,6 +615,8 @@ def render_markdown(doc: dict[str, Any], figures: Sequence[str] = ()) -> str:
     lines += _diagnostic_lines(doc)
     if doc.get("chance"):
         lines += _chance_lines(doc)
+    for key, task in (doc.get("tasks") or {}).items():
+        lines += _task_lines(key, task)
     lines += ["## Human baseline", "", HUMAN_BASELINE_NOTE, ""]
     if figures:
         lines += ["## Figures" + _tag(doc), ""]
@@ -629,7 +671,7 @@ def plot_f1(doc: dict[str, Any], names: Sequence[str], path: Path, title: str,
         ax.errorbar(taus, mean, yerr=se, capsize=3, marker="o", ms=3,
                     ls="--" if n in dashed else "-", label=f"{n} ({c['label']})")
     ax.set_xlabel("τ: observed fraction of the segment (%)")
-    ax.set_ylabel("F1 (mean ± SE over folds)")
+    ax.set_ylabel(("macro-F1" if _macro(doc) else "F1") + " (mean ± SE over folds)")
     ax.set_title(title + _tag(doc))
     ax.set_xticks(taus)
     ax.grid(alpha=0.3)
@@ -765,6 +807,16 @@ def draw_figures(doc: dict[str, Any], directory: str | Path) -> list[Path]:
     for n, dg in doc.get("diagnostics", {}).items():
         if dg.get("reliability_diagram"):
             out.append(plot_reliability(doc, n, d / f"reliability_{n}.png"))
+    for key, task in (doc.get("tasks") or {}).items():
+        names = list(task.get("configs", {}))
+        dashed = [n for n in names if task["configs"][n]["kind"] == "dtw"]
+        out.append(plot_f1(task, names, d / f"{key}_f1_tau.png",
+                           f"{task.get('title', key)}: {_f1_word(task)} against τ",
+                           dashed=dashed))
+        if len(task.get("classes") or []) > 2:
+            for n, c in task["configs"].items():
+                if c.get("confusion"):
+                    out.append(plot_confusion(task, n, d / f"{key}_confusion_{n}.png"))
     return out
 
 

@@ -47,6 +47,9 @@ def segment_cmd(
                                 help="Operating segments per requesting segment "
                                      "(the paper's 1305/846); 0 keeps all."),
     jobs: int = typer.Option(-1, "--jobs", "-j", help="Parallel processes (-1: all cores)."),
+    classes: str = typer.Option("binary", "--classes",
+                                help="Labels: binary (the paper's requesting/operating) or "
+                                     "instrument (operating + the instrument requested)."),
 ) -> None:
     """Align a dataset at 20 Hz and cut the paper's segments into one .npz file."""
     from rich.console import Console
@@ -57,7 +60,7 @@ def segment_cmd(
     console = Console(stderr=True)
     try:
         path = segment_dataset(dataset, out, operating_ratio=ratio or None, progress=True,
-                               n_jobs=jobs)
+                               n_jobs=jobs, classes=classes)
     except (DataError, ValueError, OSError) as e:
         raise _fail(e) from None
     from predictors.segments import Segments

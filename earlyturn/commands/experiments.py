@@ -87,21 +87,53 @@ def _belief_figure(models: Path, dataset_dir: Path | None, subject: Any, out: Pa
 
 def _finish(summary: dict[str, Any], segments: Any, out: Path, *, name: str,
             path: str | None, simulated: bool, run_info: dict[str, Any],
-            extra_figures: list[Path]) -> Path:
-    from earlyturn.report import build_results, dataset_info, write_predictions, write_report
+            extra_figures: list[Path], tasks: dict[str, dict[str, Any]] | None = None) -> Path:
+    """Write results.json, report.md, the figures and predictions.npz; every other task
+    (``tasks``: name -> its ``summary``, ``segments``, ``title``, ``run``) goes under
+    ``tasks.<name>`` of results.json, its predictions to ``tasks/<name>/predictions.npz``."""
+    from earlyturn.report import build_results, dataset_info, task_entry, write_predictions, \
+        write_report
 
     ds = dataset_info(segments, name=name, path=path, simulated=simulated)
     doc = build_results(summary, ds, run_info)
     write_predictions(summary, out, len(segments.y))
+    for key, t in (tasks or {}).items():
+        tds = dataset_info(t["segments"], name=f"{name}, task {key}", path=t.get("path", path),
+                           simulated=simulated)
+        sub = build_results(t["summary"], tds, t.get("run"))
+        doc.setdefault("tasks", {})[key] = task_entry(sub, t["title"])
+        write_predictions(t["summary"], out / "tasks" / key, len(t["segments"].y))
     return write_report(doc, out, extra_figures=extra_figures)
 
 
 def _print_headline(summary: dict[str, Any]) -> None:
+    if summary.get("f1_kind") == "macro f1":
+        typer.echo(f"  (F1 = macro-F1 over {len(summary['classes'])} classes)")
     for name, entry in summary["configs"].items():
         e = entry["scenarios"]["none"]
         f1 = " ".join(f"{v:.2f}" for v in e["f1"]["mean"])
         typer.echo(f"  {name:28s} F1@τ [{f1}]  PoF {100 * e['pof']['mean']:.1f}%  "
                    f"PoC {100 * e['poc']['mean']:.1f}%")
+
+
+#: The tasks of ``earlyturn run``: the paper's binary task and "which instrument".
+TASKS = ("binary", "instrument")
+
+#: What ``earlyturn run`` runs without ``--tasks``: the binary task alone. The instrument
+#: task is opt-in (``--tasks binary,instrument``): the binary task already takes about the
+#: run's 10 minutes on 2 cores, and the instrument task's configurations add about as much
+#: again (docs/cli.md has the measurements).
+DEFAULT_TASKS = ("binary",)
+
+TASK_TITLES = {"instrument": "which instrument (operating + the six instruments)"}
+
+TASK_NOTES = {"instrument": "The same segments as the binary task, each request labelled by "
+                            "the instrument it asks for; a smaller set of configurations than "
+                            "the binary task's (earlyturn.configs.TASK_CONFIGS: the paper's "
+                            "fusion and the late average on one fit of the per-sensor LSTMs, "
+                            "one LSTM, MD-DTW; the learned fusion and the prefix-statistics "
+                            "baselines cost several times more with seven classes), without "
+                            "dropout scenarios or saved models."}
 
 
 JobsOpt = Annotated[int, typer.Option("--jobs", "-j", help="Parallel processes (joblib).",
@@ -119,17 +151,24 @@ def run(out: Annotated[Path, typer.Option(help="Output directory of the report."
                                                    )] = None,
         preset: Annotated[str, typer.Option(help="Training budget: test, run, reproduce.")] =
         "run",
-        seed: Annotated[int, typer.Option(help="Seed of the models.")] = 0) -> None:
+        seed: Annotated[int, typer.Option(help="Seed of the models.")] = 0,
+        tasks: Annotated[str, typer.Option(
+            help="Comma-separated tasks: binary (the paper's, always run: the report's top "
+                 "level) and instrument (which instrument: operating + six instruments, "
+                 "under tasks.instrument; opt-in, it about doubles the run's time).")]
+        = ",".join(DEFAULT_TASKS)) -> None:
     """The main job: simulate (cached), segment, evaluate the learned fusion against the paper's
-    fusion, one LSTM, MD-DTW and plain baselines, report."""
+    fusion, one LSTM, MD-DTW and plain baselines, report; and the task "which instrument"."""
     _check_backend(backend, scheduler)
     from earlyturn import experiments as X
-    from earlyturn.configs import ConfigError
+    from earlyturn.configs import ConfigError, task_configs
     from earlyturn.data.cache import default_dataset, default_segments
 
     t0 = time.perf_counter()
+    wanted = _parse_tasks(tasks)
     try:
         configs = X.with_seed(X.main_configs(preset), seed)
+        other = {k: X.with_seed(task_configs(k, preset), seed) for k in wanted if k != "binary"}
     except ConfigError as exc:
         raise _fail(str(exc)) from None
     dataset_dir = Path(default_dataset(cache_dir=cache, progress=True))
@@ -150,16 +189,56 @@ def run(out: Annotated[Path, typer.Option(help="Output directory of the report."
     figs = _belief_figure(models / "fusion", dataset_dir, summary["folds"][0], out, simulated)
     figs += _belief_figure(models / "fusion_paper", dataset_dir, summary["folds"][0], out,
                            simulated, name="belief_recording_paper")
+    t_binary = time.perf_counter() - t0
+    done: dict[str, dict[str, Any]] = {}
+    for key, cfgs in other.items():
+        t1 = time.perf_counter()
+        task_seg = _task_segments(key, segments)
+        typer.echo(f"task {key}: {task_seg!r}")
+        try:
+            task_summary = X.evaluate_configs(task_seg, cfgs, n_jobs=jobs, backend=backend,
+                                              scheduler=scheduler, progress=True)
+        except ValueError as exc:
+            raise _fail(f"task {key}: {exc}") from None
+        done[key] = {"summary": task_summary, "segments": task_seg, "title": TASK_TITLES[key],
+                     "path": str(seg_path),
+                     "run": {"configs": [c.name for c in cfgs], "preset": preset,
+                             "seconds": time.perf_counter() - t1,
+                             "note": TASK_NOTES.get(key, "")}}
     total = time.perf_counter() - t0
     report = _finish(summary, segments, out, name="earlyturn default (simulated operating room)",
                      path=str(seg_path), simulated=simulated,
                      run_info={"command": _command_line(), "preset": preset, "backend": backend,
                                "n_jobs": jobs, "version": _version(),
-                               "data_seconds": t_data, "total_seconds": total,
+                               "data_seconds": t_data, "binary_seconds": t_binary,
+                               "total_seconds": total, "tasks": ["binary", *done],
                                "models": str(models / "fusion")},
-                     extra_figures=figs)
+                     extra_figures=figs, tasks=done)
     _print_headline(summary)
+    for key, t in done.items():
+        typer.echo(f"task {key} ({t['run']['seconds']:.0f} s):")
+        _print_headline(t["summary"])
     typer.echo(f"total {total:.0f} s. Report: {report}")
+
+
+def _parse_tasks(text: str) -> list[str]:
+    wanted = [t.strip() for t in str(text).split(",") if t.strip()]
+    bad = [t for t in wanted if t not in TASKS]
+    if bad or not wanted:
+        raise _fail(f"--tasks must list names among {list(TASKS)}; got {text!r}.")
+    if "binary" not in wanted:
+        raise _fail(f"--tasks must include binary (the paper's task is the report's top "
+                    f"level; other tasks go under tasks.<name>); got {text!r}.")
+    return list(dict.fromkeys(wanted))
+
+
+def _task_segments(key: str, segments: Any) -> Any:
+    """The segments of another task, from the binary task's (the same segments)."""
+    if key == "instrument":
+        from earlyturn.data.segment import instrument_segments
+
+        return instrument_segments(segments)
+    raise _fail(f"unknown task {key!r}; known: {list(TASKS)}")  # pragma: no cover
 
 
 def reproduce(out: Annotated[Path, typer.Option(help="Output directory.")] =

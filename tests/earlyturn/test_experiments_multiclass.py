@@ -259,3 +259,78 @@ def test_a_class_missing_from_a_training_fold_is_refused_naming_it():
     with pytest.raises(EvaluationError, match=r"fold 0 \(leaving out subject 'a'\) lacks "
                                               r"class\(es\) \[3\]"):
         X.evaluate_configs(seg.subset(np.flatnonzero(~drop)), ["dtw"], n_jobs=1)
+
+
+# --- the instrument task: `earlyturn segment --classes instrument`, `earlyturn run --tasks` ----
+
+@pytest.fixture(scope="module")
+def small_room(tmp_path_factory):
+    from earlyturn.data.segment import segment_dataset
+    from earlyturn.data.simulator import simulate
+
+    root = tmp_path_factory.mktemp("room")
+    ds = simulate(root / "ds", subjects=3, trials=2, seed=2)
+    return ds, segment_dataset(ds, root / "ds.segments.npz")
+
+
+def test_segment_classes_instrument_labels_the_same_segments_by_instrument(small_room, tmp_path):
+    from earlyturn.commands.data import register as register_data
+    from earlyturn.data.segment import instrument_classes, instrument_segments
+
+    ds, binary = small_room
+    app = typer.Typer(pretty_exceptions_enable=False)
+    register_data(app)
+    app.callback()(lambda: None)
+    out = tmp_path / "instr.npz"
+    res = CliRunner().invoke(app, ["segment", str(ds), str(out), "--classes", "instrument",
+                                   "--jobs", "1"])
+    assert res.exit_code == 0, res.output
+    seg, b = Segments.load(out), Segments.load(binary)
+    assert seg.hypotheses == instrument_classes() and seg.hypotheses[0] == "operating"
+    assert len(seg.hypotheses) == 7 and seg.onset is not None
+    np.testing.assert_array_equal(seg.lengths, b.lengths)
+    np.testing.assert_array_equal(seg.y > 0, b.y == 1)
+    names = np.asarray(seg.hypotheses)[seg.y]
+    np.testing.assert_array_equal(np.where(seg.y > 0, names, ""), seg.instrument)
+    # run derives the same labels from the cached binary file
+    np.testing.assert_array_equal(instrument_segments(b).y, seg.y)
+    bad = CliRunner().invoke(app, ["segment", str(ds), str(tmp_path / "x.npz"), "--classes",
+                                   "instruments"])
+    assert bad.exit_code != 0 and "must be one of ['binary', 'instrument']" in bad.output
+
+
+def test_run_adds_the_instrument_task_beside_the_binary_one(small_room, tmp_path, monkeypatch):
+    import earlyturn.data.cache as cache
+    from earlyturn.configs import budget, get_config
+
+    ds, binary = small_room
+    monkeypatch.setattr(cache, "default_dataset", lambda **kw: ds)
+    monkeypatch.setattr(cache, "default_segments", lambda **kw: binary)
+    monkeypatch.setattr(X, "main_configs", lambda preset: [budget(get_config("logistic"),
+                                                                  preset)])
+    app = typer.Typer(pretty_exceptions_enable=False)
+    register(app)
+    app.callback()(lambda: None)
+    out = tmp_path / "run"
+    res = CliRunner().invoke(app, ["run", "--out", str(out), "--preset", "test", "--jobs", "1",
+                                   "--tasks", "binary,instrument"])
+    assert res.exit_code == 0, res.output
+    doc = json.loads((out / "results.json").read_text())
+    assert list(doc["configs"]) == ["logistic"] and doc["f1_kind"] == "f1 of class 1"
+    task = doc["tasks"]["instrument"]
+    assert task["classes"][0] == "operating" and len(task["classes"]) == 7
+    assert task["f1_kind"] == "macro f1" and task["folds"] == doc["folds"]
+    assert list(task["configs"]) == ["fusion_paper", "late_average", "lstm", "dtw"]
+    for c in task["configs"].values():  # the top level's layout
+        assert set(c) >= {"f1", "pof", "poc", "pooled_f1", "folds", "settings", "confusion"}
+    assert task["run"]["seconds"] > 0 and doc["run"]["tasks"] == ["binary", "instrument"]
+    with np.load(out / "tasks" / "instrument" / "predictions.npz", allow_pickle=False) as z:
+        assert z["classes"].tolist() == task["classes"]
+        assert z["fusion_paper/none"].max() <= 6 and "fusion_paper/none/interval" in z.files
+    md = (out / "report.md").read_text()
+    assert "## Task `instrument`: which instrument" in md
+    assert (out / "instrument_f1_tau.png").is_file()
+    assert (out / "instrument_confusion_fusion_paper.png").is_file()
+    only = CliRunner().invoke(app, ["run", "--out", str(tmp_path / "r2"), "--tasks",
+                                    "instrument"])
+    assert only.exit_code == 2 and "--tasks must include binary" in only.output
