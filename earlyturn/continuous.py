@@ -505,25 +505,9 @@ def _last_window_stats(x: np.ndarray, w: int) -> np.ndarray:
     for that row alone (O(C·w) instead of O(T·C·w)): the same padded sliding view, one
     window, the same reductions in the same order, so the same bits (tested against
     ``_one_recording``). What :meth:`ContinuousFusion.step` needs per frame."""
-    from predictors.window_baseline import _hold
+    from predictors.window_baseline import _stats_of_windows, _trailing_windows
 
-    C = x.shape[1]
-    padded = np.concatenate([np.full((w - 1, C), np.nan), _hold(x)], axis=0)[-w:]
-    v = np.lib.stride_tricks.sliding_window_view(padded, w, axis=0)  # (1, C, w), a view
-    ok = ~np.isnan(v)
-    n = ok.sum(axis=-1)
-    seen = n > 0
-    safe_n = np.maximum(n, 1)
-    mean = np.sum(v, axis=-1, where=ok) / safe_n
-    dev = np.where(ok, v - mean[..., None], 0.0)
-    std = np.sqrt(np.sum(dev * dev, axis=-1) / safe_n)
-    lo = np.min(v, axis=-1, where=ok, initial=np.inf)
-    hi = np.max(v, axis=-1, where=ok, initial=-np.inf)
-    first = np.take_along_axis(v, np.argmax(ok, axis=-1)[..., None], axis=-1)[..., 0]
-    delta = v[..., -1] - first
-    out = np.stack([mean, std, lo, hi, delta], axis=1)  # (1, 5, C)
-    out[np.broadcast_to(~seen[:, None, :], out.shape)] = np.nan
-    return out.reshape(5 * C)
+    return _stats_of_windows(_trailing_windows(x, w, last_only=True)).reshape(5 * x.shape[1])
 
 
 # ---------------------------------------------------------------------------------------------
