@@ -22,6 +22,7 @@ import pytest  # noqa: E402
 from hypothesis import given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
+from tests.earlyturn._streams import sim_thread  # noqa: E402
 from earlyturn.data.channels import STREAMS  # noqa: E402
 from earlyturn.live import (  # noqa: E402
     LiveConfig,
@@ -454,15 +455,8 @@ def _session(world, suffix, *, dropout=(), speed=4.0, grace=0.5, timeout=0.5, re
     stop = threading.Event()
     logs = {}
 
-    def play():
-        try:
-            sim.wait_for_consumers(5.0)
-            logs["sim"] = sim.play(stop=stop)
-        finally:
-            sim.close()
-
     got = {}
-    th = threading.Thread(target=play, daemon=True)
+    th = sim_thread(sim, 5.0, stop, logs)
     with sess:
         assert sess.connect(timeout=5.0) == []
         sess.start()
@@ -742,14 +736,7 @@ def test_cli_live_runs_a_bounded_session_against_stream_sim(world, tmp_path):
     sim.open()
     stop = threading.Event()
 
-    def play():
-        try:
-            sim.wait_for_consumers(10.0)
-            sim.play(stop=stop)
-        finally:
-            sim.close()
-
-    th = threading.Thread(target=play, daemon=True)
+    th = sim_thread(sim, 10.0, stop)
     th.start()
     try:
         res = CliRunner().invoke(app, ["live", "--models", str(world["models"]), "--suffix",

@@ -31,6 +31,7 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 from earlyturn.continuous import ContinuousFusion, ContinuousSettings  # noqa: E402
+from tests.earlyturn._streams import sim_thread  # noqa: E402
 from earlyturn.data.recordings_npz import toy_recordings  # noqa: E402
 
 ATOL = 1e-9
@@ -156,14 +157,7 @@ def _live(world, *, dropout=(), speed=4.0):
     sim.open()
     stop = threading.Event()
 
-    def play():
-        try:
-            sim.wait_for_consumers(5.0)
-            sim.play(stop=stop)
-        finally:
-            sim.close()
-
-    th = threading.Thread(target=play, daemon=True)
+    th = sim_thread(sim, 5.0, stop)
     with sess:
         assert sess.connect(timeout=5.0) == []
         sess.start()
