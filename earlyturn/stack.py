@@ -141,7 +141,7 @@ class LearnedFusion:
         ``smask`` ``(N, L_max, n_sensors)``: True where a sensor is dropped
         (padding included). A per-sensor source is vacuous where its sensor is
         dropped; an all-channel source reads the dropped sensors' channels filled
-        in (:func:`earlyturn.models.impute_dropped`: last delivered values, the
+        in (:func:`earlyturn.shared.impute_dropped`: last delivered values, the
         training means before the first), as the single all-channel models do,
         and is vacuous only until the first frame that delivers any sensor (a
         frame where every sensor is dropped after that still carries the prefix
@@ -167,7 +167,7 @@ class LearnedFusion:
                 from context.task_progress import TaskProgress
 
                 cx = model.config.context
-                from earlyturn.models import event_hypotheses
+                from earlyturn.shared import event_hypotheses
 
                 tp = TaskProgress("context", self.frame, a=cx.a, slope=cx.step,
                                   expected_length=float(expected_length),
@@ -185,7 +185,7 @@ class LearnedFusion:
         return np.stack(cols, axis=2)
 
     def _filled(self, seg: Any, smask: np.ndarray, pad: np.ndarray) -> np.ndarray:
-        from earlyturn.models import impute_dropped
+        from earlyturn.shared import impute_dropped
 
         drop = smask & ~pad[..., None]
         if not drop.any():
@@ -217,7 +217,7 @@ class LearnedFusion:
         ``train`` minus ``val_subjects`` (early-stopped on them)."""
         import time
 
-        from earlyturn.models import channel_means, prefix_positions
+        from earlyturn.shared import channel_means, prefix_positions
 
         t0 = time.perf_counter()
         self.channel_mean_ = channel_means(train)
@@ -387,7 +387,7 @@ class LearnedFusion:
     # -- files ----------------------------------------------------------------------------
     def save(self, directory: str | Path) -> None:
         """``calibrator.json`` and one folder per cheap source (no pickle)."""
-        from earlyturn.models import _jsonable
+        from earlyturn.shared import _jsonable
 
         d = Path(directory)
         d.mkdir(parents=True, exist_ok=True)

@@ -158,9 +158,6 @@ KNOWN_DEFERRED_CIRCLES = [
     # Mass.to_sparse converts to it on call; _sparse's error for a rule it lacks names the dense
     # rules (_rules.RULES), and _rules dispatches to _sparse
     ["evidence._mass", "evidence._rules", "evidence._sparse"],
-    # earlyturn.models builds LearnedFusion (stack), and stack uses the models' feature helpers;
-    # to be cut by moving those helpers below both (issue 14)
-    ["earlyturn.models", "earlyturn.stack"],
 ]
 
 
@@ -176,4 +173,5 @@ def test_the_import_graph_sees_every_form():
     assert "earlyturn.data._errors" in graph["earlyturn.data.dataset"]     # from ._errors import (relative)
     assert "evidence.fusion" not in graph["evidence._trace"]               # under TYPE_CHECKING only
     assert "earlyturn.stack" in graph["earlyturn.models"]                  # inside a function
+    assert "earlyturn.models" not in graph["earlyturn.stack"]              # cut: earlyturn.shared
     assert "earlyturn.stack" not in _import_graph(deferred=False)["earlyturn.models"]
