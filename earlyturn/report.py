@@ -477,8 +477,9 @@ def _dropout_compare_lines(doc: dict[str, Any]) -> list[str]:
              f"(and at τ = {taus[k3]:g}) with every sensor, and its drop under each scenario. "
              f"The single all-channel models are fed the lost sensor's channels as their "
              f"training means, and over random bursts the sensor's last delivered values "
-             f"(`earlyturn.models._Imputer`); the fusion leaves the lost sensor out "
-             f"(vacuous masses).", "",
+             f"(`earlyturn.models._Imputer`); the fusion's per-sensor sources of the lost "
+             f"sensor go vacuous, and its all-channel sources read the same imputed "
+             f"channels.", "",
              "| scenario | " + " | ".join(f"`{n}` mean (τ={taus[k3]:g})" for n in names) + " |",
              "|---|" + "---:|" * len(names)]
 
