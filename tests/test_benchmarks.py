@@ -163,3 +163,29 @@ def test_workflow_benchmark_runs_on_a_small_file_and_the_workflow_helps(tmp_path
         by = res["by_tau"]
         assert by["fused"][tau]["accuracy"] > by["sensors"][tau]["accuracy"] + 0.2
     assert min(res["reliability"]) > 0.9          # the trials follow the procedure
+
+
+@pytest.mark.skipif(importlib.util.find_spec("aeon") is None,
+                    reason="aeon is in the 'test' and 'bench' extras: pip install -e '.[test]'")
+def test_teaser_benchmark_runs_quick_and_writes_its_results(tmp_path):
+    """bench_teaser.py --quick: TEASER and ours on a slice of ItalyPowerDemand, TEASER on a toy room."""
+    import json
+
+    text = _run("bench_teaser.py", "--quick", "--out", str(tmp_path))
+    r = json.loads((tmp_path / "teaser.json").read_text())
+    s = r["uea"]["sets"]["ItalyPowerDemand"]
+    own = s["teaser"]["own"]
+    assert 0 <= own["accuracy"] <= 1 and 0 < own["earliness"] <= 1
+    assert abs(own["hm"] - 2 * own["accuracy"] * (1 - own["earliness"])
+               / (own["accuracy"] + 1 - own["earliness"])) < 1e-9
+    for m in (s["teaser"]["forced"], s["teaser"]["own_by_tau"], *s["ours"].values()):
+        assert len(m["macro_f1"]) == 10 and all(0 <= v <= 1 for v in m["accuracy"])
+    assert set(s["ours"]) == {"fusion", "boosting"}
+    # L = 24: the first checkpoint is 8 points, so nothing is decided at τ = 0.1 (3 points)
+    assert s["teaser"]["forced"]["decided"][0] == 0 and s["teaser"]["forced"]["decided"][-1] == 1
+    assert r["room"]["n_tested"] > 0 and len(r["room"]["pooled_f1"]["teaser_forced"]) == 10
+    assert r["uea"]["machine"]["logical_cpus"] and r["uea"]["command"].endswith("--quick --out " + str(tmp_path))
+    md = (tmp_path / "teaser.md").read_text()
+    assert md.startswith("# TEASER (aeon)") and "| ItalyPowerDemand |" in md and "TEASER forced" in md
+    assert " nan" not in md and "nan /" not in md  # every figure is a number
+    assert "TEASER" in text
