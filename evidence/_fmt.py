@@ -60,6 +60,11 @@ __all__ = [
 #: ``evidence._fmt.DENSE_LIMIT = ...`` if you know your memory.
 DENSE_LIMIT = 2**27
 
+#: The names of the dense combination rules, in the order of ``evidence._rules.RULES`` (a
+#: leaf copy, so that the sparse module can name them without importing the dense one).
+RULE_NAMES = ("dempster", "conjunctive", "disjunctive", "yager", "dubois_prade", "pcr6", "cautious",
+              "average")
+
 
 def check_dense(n: int, batch_shape: tuple[int, ...], what: str) -> None:
     """Raise :class:`DenseLimitError` if ``batch_shape + (2**n,)`` is too large.

@@ -67,6 +67,11 @@ def validate_values(values: np.ndarray, frame: Frame, owner: str = "Mass",
     return _check_rows(values, lambda v: v @ ones, lambda pos: f"subset {frame.format(pos[-1])}", owner, param)
 
 
+#: The dense-to-sparse conversion, registered by :mod:`evidence._sparse` when it loads (so that
+#: this module, which the sparse one is built on, does not import it back).
+_TO_SPARSE: list[Any] = []
+
+
 def _check_rows(values: np.ndarray, row_sums: Any, where: Any, owner: str, param: str,
                 axis_note: str = "") -> np.ndarray:
     """The checks a dense and a sparse mass share: finite, >= 0 (rounding negatives set to 0), rows summing to 1.
@@ -855,8 +860,9 @@ class Mass(_Batched):
 
     def to_sparse(self) -> Any:
         """This mass as an :class:`evidence.SparseMass`: its non-zero entries as focal slots (``from_dense``)."""
-        from evidence._sparse import SparseMass
-        return SparseMass.from_dense(self)
+        if not _TO_SPARSE:     # evidence/__init__ imports evidence._sparse, which registers itself
+            raise RuntimeError("Mass.to_sparse: evidence._sparse is not loaded; import evidence first.")
+        return _TO_SPARSE[0](self)
 
     def focal_sets(self) -> list[frozenset[str]]:
         """The subsets with non-zero mass at some batch position, by size then frame order."""

@@ -459,6 +459,8 @@ RULES: Mapping[str, Callable[..., np.ndarray]] = MappingProxyType({
     "cautious": cautious_values,
     "average": average_values,
 })
+if tuple(RULES) != _fmt.RULE_NAMES:   # pragma: no cover - a guard for whoever adds a rule
+    raise ImportError(f"evidence._fmt.RULE_NAMES {_fmt.RULE_NAMES} must list evidence._rules.RULES {tuple(RULES)}.")
 
 
 # ---------------------------------------------------------------------------

@@ -45,7 +45,7 @@ import numpy as np
 
 from evidence import _fmt, _sparse_jit
 from evidence._frame import Frame, SubsetLike
-from evidence._mass import (Mass, _Batched, _batch_shape_arg, _check_rows, _check_total, _first_bad, _float_copy,
+from evidence._mass import (_TO_SPARSE, Mass, _Batched, _batch_shape_arg, _check_rows, _check_total, _first_bad, _float_copy,
                             _mapping_items, _per_total, _reliability, _singleton_probs, _unit_interval)
 from evidence.exceptions import FrameMismatchError, InvalidFrameError, InvalidMassError
 
@@ -738,6 +738,10 @@ class SparseMass(_Batched):
         return bool(np.allclose(a, b, rtol=rtol, atol=atol))
 
 
+# Mass.to_sparse converts through this module without importing it (it is built on evidence._mass)
+_TO_SPARSE[:] = [SparseMass.from_dense]
+
+
 def _rebuild(frame: Frame, focal: np.ndarray, values: np.ndarray) -> SparseMass:
     return SparseMass._wrap(frame, focal, values)
 
@@ -915,7 +919,7 @@ def _weights(weights: Any, k: int) -> np.ndarray:
 def _check_rule(rule: Any) -> None:
     if rule in SPARSE_RULES:
         return
-    from evidence._rules import RULES
+    RULES = _fmt.RULE_NAMES
     if isinstance(rule, str) and rule in RULES:
         raise ValueError(
             f"combine(rule={rule!r}) is not available for sparse masses: the rules for evidence.SparseMass are "

@@ -153,11 +153,9 @@ def test_no_import_circle_at_import_time():
 # Circles that close only through an import inside a function (deferred until the call); each is
 # known and has its reason. A new one fails: cut it, as earlyturn/data/cache.py cut
 # dataset -> simulator/segment -> dataset, or add it here with the reason it has to stay.
-KNOWN_DEFERRED_CIRCLES = [
-    # the core's two mass classes: SparseMass is built on Mass's checks (a module-level import), and
-    # Mass.to_sparse converts to it on call; _sparse's error for a rule it lacks names the dense
-    # rules (_rules.RULES), and _rules dispatches to _sparse
-    ["evidence._mass", "evidence._rules", "evidence._sparse"],
+KNOWN_DEFERRED_CIRCLES: list[list[str]] = [
+    # none: evidence._sparse registers Mass.to_sparse's conversion and names the dense rules from
+    # evidence._fmt (a leaf), and earlyturn.shared holds what models and stack both need
 ]
 
 
