@@ -63,39 +63,49 @@ def _stderr_is_terminal() -> bool:
         return False
 
 
+def _plain_lines(total: int, label: str) -> Callable[[int, int], None]:
+    """Plain progress lines on stderr, at most one per :data:`_PLAIN_EVERY` seconds (the last
+    job's always, once any was written): a short run stays silent, a long one is seen in
+    its log."""
+    import time
+
+    t0 = time.perf_counter()
+    last = [t0]
+
+    def line(done: int, _total: int) -> None:
+        now = time.perf_counter()
+        if now - last[0] < _PLAIN_EVERY and not (done == total and last[0] > t0):
+            return
+        last[0] = now
+        print(f"{label}: {done}/{total} done ({100 * done / max(total, 1):.0f} %), "
+              f"{(now - t0) / 60:.1f} min", file=sys.stderr, flush=True)
+
+    return line
+
+
 def _make_progress(progress: bool | Progress | None, total: int, label: str, transient: bool
                    ) -> tuple[Progress | None, Callable[[], None]]:
-    """A callback and a closer; ``True`` draws a rich progress bar on stderr, or, when
-    stderr is not a terminal (a log file, CI), writes one plain line per finished job
-    (a rich bar would show nothing there until the end)."""
+    """A callback and a closer; ``True`` draws a rich progress bar. When stderr is not a
+    terminal (a log file, CI), where a rich bar shows only its final state, plain lines
+    (:func:`_plain_lines`) come beside it."""
     if progress is None or progress is False:
         return None, lambda: None
     if callable(progress):
         return progress, lambda: None
-    if progress is True and not _stderr_is_terminal():
-        import time
-
-        t0 = time.perf_counter()
-        last = [t0]
-
-        def line(done: int, _total: int) -> None:
-            # at most one line per _PLAIN_EVERY seconds (the last job's always, once any
-            # was written): a short run stays silent, a long one is seen in its log
-            now = time.perf_counter()
-            if now - last[0] < _PLAIN_EVERY and not (done == total and last[0] > t0):
-                return
-            last[0] = now
-            print(f"{label}: {done}/{total} done ({100 * done / max(total, 1):.0f} %), "
-                  f"{(now - t0) / 60:.1f} min", file=sys.stderr, flush=True)
-
-        return line, lambda: None
     if progress is True:
         from rich.progress import Progress as RichProgress
 
         bar = RichProgress(transient=transient)
         task = bar.add_task(label, total=total)
         bar.start()
-        return (lambda done, _total: bar.update(task, completed=done)), bar.stop
+        plain = None if _stderr_is_terminal() else _plain_lines(total, label)
+
+        def update(done: int, _total: int) -> None:
+            bar.update(task, completed=done)
+            if plain is not None:
+                plain(done, _total)
+
+        return update, bar.stop
     raise TypeError(f"The 'progress' parameter of run_folds must be None, a bool or a callable "
                     f"progress(done, total); got {type(progress).__name__}")
 
