@@ -196,9 +196,12 @@ class StackSettings:
     length) and ``previous`` (the recursion). With ``lost_sensor_copies``
     (and two or more sensors) the calibration also sees a copy of every
     validation segment with one sensor, drawn at random, lost throughout, so
-    that the discounts hold when a source falls silent (off by default until
-    it is measured on the default room: on the 30-subject stand-in it gained
-    0.017 and 0.037 under the two lost sensors and cost 0.003 on clean data).
+    that the discounts hold when a source falls silent. On by default since it
+    was measured on the default room (``docs/results.md``): every lost-sensor
+    drop smaller (lost:kinect −0.047 against −0.063 averaged over τ), the
+    coverage of [bel, pl] 95 % against 36 %, clean F1 at most 0.004 lower, the
+    calibration about twice as long; on the 30-subject stand-in +0.017 and
+    +0.037 under the two lost sensors, −0.003 on clean data.
     """
 
     candidates: tuple[str, ...] = CANDIDATES
@@ -206,7 +209,7 @@ class StackSettings:
     per_class: bool = True
     time_dependent: bool = True
     penalty: float = 1e-4
-    lost_sensor_copies: bool = False
+    lost_sensor_copies: bool = True
 
 
 @dataclass(frozen=True)
