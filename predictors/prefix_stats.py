@@ -438,6 +438,38 @@ def _classes(arrays: Any, key: str, n: int, path: Path) -> np.ndarray:
     return c
 
 
+def _tree_raw(Z, feature, threshold, missing_left, left, right, value, roots, baseline,
+              out):  # pragma: no cover - compiled
+    """Raw scores of ``Z`` ``(M, F)`` into ``out`` ``(M, K)``: the baseline, then every
+    tree in order (tree ``t`` adds to column ``t % K``); a leaf is its own child."""
+    K = baseline.shape[0]
+    for i in range(Z.shape[0]):
+        for k in range(K):
+            out[i, k] = baseline[k]
+        for t in range(roots.shape[0]):
+            node = roots[t]
+            while left[node] != node:
+                v = Z[i, feature[node]]
+                if v != v:
+                    go_left = missing_left[node]
+                else:
+                    go_left = v <= threshold[node]
+                node = left[node] if go_left else right[node]
+            out[i, t % K] += value[node]
+
+
+_TREE_KERNEL: list[Any] = []
+
+
+def _tree_kernel() -> Any:
+    """The compiled :func:`_tree_raw` (compiled on first use, cached on disk where possible)."""
+    if not _TREE_KERNEL:
+        from evidence.kernels import compile_kernel
+
+        _TREE_KERNEL.append(compile_kernel(_tree_raw)[0])
+    return _TREE_KERNEL[0]
+
+
 class TreeEnsemble:
     """A fitted scikit-learn ``HistGradientBoostingClassifier`` as plain arrays.
 
@@ -550,7 +582,28 @@ class TreeEnsemble:
                    classes=np.asarray(clf.classes_, dtype=np.int64), depth=depth)
 
     def raw(self, Z: np.ndarray) -> np.ndarray:
-        """Raw scores ``(M, n_trees_per_iteration)`` of the samples ``Z`` ``(M, F)``."""
+        """Raw scores ``(M, n_trees_per_iteration)`` of the samples ``Z`` ``(M, F)``.
+
+        A compiled descent (numba), one sample and tree at a time: the numpy
+        descent (:meth:`raw_numpy`, the reference) gathers every (sample,
+        tree) pair through every level of the deepest tree, about 10x the
+        work. Both add the baseline and then the trees in the classifier's
+        order, so they agree to the bit (tested).
+        """
+        Z = np.ascontiguousarray(Z, dtype=np.float64)
+        if Z.ndim != 2:
+            raise _bad("TreeEnsemble.raw", "Z", "an array of shape (M, F)", Z.shape)
+        need = int(self.feature.max()) + 1 if self.feature.size else 0
+        if Z.shape[1] < need:   # the compiled descent reads without bounds checks
+            raise _bad("TreeEnsemble.raw", "Z", f"at least {need} features (columns), as the "
+                       f"trees split on", Z.shape)
+        out = np.empty((Z.shape[0], self.n_trees_per_iteration))
+        _tree_kernel()(Z, self.feature, self.threshold, self.missing_left, self.left,
+                       self.right, self.value, self.roots, self.baseline, out)
+        return out
+
+    def raw_numpy(self, Z: np.ndarray) -> np.ndarray:
+        """:meth:`raw` by vectorised numpy gathers, level by level (the reference)."""
         Z = np.asarray(Z, dtype=np.float64)
         K, n_iter, n_trees = self.n_trees_per_iteration, self.n_iter, len(self.roots)
         M = Z.shape[0]

@@ -407,6 +407,23 @@ def test_exported_trees_equal_sklearn_predict_proba(n_classes):
     np.testing.assert_allclose(trees.raw(Q), clf._raw_predict(Q), rtol=0, atol=1e-12)
     assert trees.n_iter == clf.n_iter_ and trees.n_trees_per_iteration == (1 if n_classes == 2
                                                                              else 3)
+    # the compiled descent and the numpy one add the same values in the same order
+    np.testing.assert_array_equal(trees.raw(Q), trees.raw_numpy(Q))
+    np.testing.assert_array_equal(trees.raw(Q[:0]), trees.raw_numpy(Q[:0]))
+    np.testing.assert_array_equal(trees.raw(np.asfortranarray(Q)), trees.raw_numpy(Q))
+
+
+def test_tree_raw_refuses_a_sample_array_that_is_not_2d():
+    from sklearn.ensemble import HistGradientBoostingClassifier
+    X = np.random.default_rng(0).normal(size=(60, 3))
+    trees = TreeEnsemble.from_sklearn(HistGradientBoostingClassifier(max_iter=3).fit(
+        X, (X[:, 0] > 0).astype(int)))
+    with pytest.raises(ValueError, match=r"'Z' parameter of TreeEnsemble.raw must be an array of "
+                                         r"shape \(M, F\)\. Got \(3,\)"):
+        trees.raw(X[0])
+    with pytest.raises(ValueError, match=r"must be at least \d features \(columns\), as the "
+                                         r"trees split on\. Got \(60, 0\)"):
+        trees.raw(X[:, :0])
 
 
 @pytest.mark.parametrize("n_classes", [2, 3])
