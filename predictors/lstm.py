@@ -152,6 +152,57 @@ class _Net(nn.Module):
         return self.head(out)
 
 
+def _split_step(counts: np.ndarray) -> int:
+    """Where to cut a batch's time axis so that the frames after the cut run only for the
+    sequences that reach them (0: no cut).
+
+    The LSTM runs every sequence of a batch up to the longest, so a batch of
+    a few long and many short segments pays for padding. Cut at ``b``, the
+    batch costs ``B·b + n_long·(lb − b)`` steps (plus about two full-batch
+    steps for the second call) instead of ``B·lb``; the ``b`` with the
+    lowest cost is taken when it saves at least a tenth.
+    """
+    lb, B = int(counts.max()), len(counts)
+    best, best_cost = 0, float(B * lb)
+    for b in np.unique(counts):
+        b = int(b)
+        if b >= lb:
+            continue
+        cost = B * b + int((counts > b).sum()) * (lb - b) + 2 * B
+        if cost < best_cost:
+            best, best_cost = b, cost
+    return best if best_cost <= 0.9 * B * lb else 0
+
+
+def _selected_logits(net: _Net, xt: torch.Tensor, yt: torch.Tensor, ct: torch.Tensor,
+                     loss_mask: torch.Tensor, idx: torch.Tensor
+                     ) -> tuple[torch.Tensor, torch.Tensor]:
+    """The logits and labels of the batch ``idx`` at its ``loss_mask`` steps.
+
+    The LSTM is causal, so the steps after a sequence's end change nothing
+    before it: the batch runs to :func:`_split_step` for all its sequences,
+    then on, from their carried state, for those that are longer. The same
+    logits as one padded call, rows in another order (the loss is a sum).
+    """
+    counts = ct[idx]
+    lb = int(counts.max())
+    b = _split_step(counts.cpu().numpy())
+    if b == 0:
+        logits = net(xt[idx, :lb])
+        m = loss_mask[idx, :lb]
+        return logits[m], yt[idx][:, None].expand(-1, lb)[m]
+    out1, (h, c) = net.lstm(xt[idx, :b])
+    m1 = loss_mask[idx, :b]
+    longer = counts > b
+    rest = idx[longer]
+    out2, _ = net.lstm(xt[rest, b:lb], (h[:, longer], c[:, longer]))
+    m2 = loss_mask[rest, b:lb]
+    logits = torch.cat([net.head(out1)[m1], net.head(out2)[m2]])
+    target = torch.cat([yt[idx][:, None].expand(-1, b)[m1],
+                        yt[rest][:, None].expand(-1, lb - b)[m2]])
+    return logits, target
+
+
 def _expected_shapes(n_features: int, hidden_size: int, n_classes: int) -> dict[str, tuple[int, ...]]:
     h4 = 4 * hidden_size
     return {
@@ -603,12 +654,8 @@ class LSTMSource(EvidenceSource):
         loss_fn = nn.CrossEntropyLoss(reduction="sum")
 
         def masked_loss(idx: torch.Tensor) -> tuple[torch.Tensor, int, torch.Tensor, torch.Tensor]:
-            lb = int(ct[idx].max())
-            logits = net(xt[idx, :lb])
-            m = loss_mask[idx, :lb]
-            target = yt[idx][:, None].expand(-1, lb)
-            sel_logits, sel_target = logits[m], target[m]
-            return loss_fn(sel_logits, sel_target), int(m.sum()), sel_logits, sel_target
+            sel_logits, sel_target = _selected_logits(net, xt, yt, ct, loss_mask, idx)
+            return loss_fn(sel_logits, sel_target), int(len(sel_target)), sel_logits, sel_target
 
         val_t = torch.as_tensor(val_idx, device=dev)
         history: dict[str, Any] = {"train_loss": [], "val_loss": [], "val_accuracy": [],

@@ -683,3 +683,44 @@ def test_fit_and_predict_accept_read_only_arrays():
     src.fit(X, y, lengths=lengths, groups=groups)
     p = src.predict_proba(X, lengths)
     assert p.shape == X.shape[:2] + (2,)
+
+
+@pytest.mark.parametrize("target", ["every_step", "last_step"])
+@pytest.mark.parametrize("batch", [1, 7, 64])
+def test_a_batch_cut_in_time_gives_the_logits_of_one_padded_call(target, batch):
+    """Training runs the steps after _split_step only for the longer sequences: the causal
+    LSTM gives the very logits (and labels) of one padded call, in another row order."""
+    import torch
+
+    from predictors.lstm import _Net, _selected_logits, _split_step
+
+    torch.manual_seed(batch)
+    rng = np.random.default_rng(batch)
+    n, L, F = 90, 50, 3
+    counts = np.where(rng.random(n) < 0.7, 20, rng.integers(1, L + 1, n))
+    net = _Net(F, 8, 3)
+    xt, yt = torch.randn(n, L, F), torch.as_tensor(rng.integers(0, 3, n))
+    ct = torch.as_tensor(counts)
+    steps = torch.arange(L)[None, :]
+    mask = steps < ct[:, None] if target == "every_step" else steps == ct[:, None] - 1
+    idx = torch.as_tensor(rng.permutation(n)[:batch])
+    logits, labels = _selected_logits(net, xt, yt, ct, mask, idx)
+    lb = int(ct[idx].max())
+    m = mask[idx, :lb]
+    ref, ref_labels = net(xt[idx, :lb])[m], yt[idx][:, None].expand(-1, lb)[m]
+    assert logits.shape == ref.shape
+    order = np.lexsort(ref.detach().numpy().T)
+    mine = np.lexsort(logits.detach().numpy().T)
+    np.testing.assert_allclose(logits.detach().numpy()[mine], ref.detach().numpy()[order],
+                               rtol=0, atol=1e-5)
+    np.testing.assert_array_equal(labels.numpy()[mine], ref_labels.numpy()[order])
+    if batch == 64:
+        assert _split_step(counts[idx.numpy()]) > 0     # the cut is taken on such a batch
+
+
+def test_split_step_cuts_only_where_it_saves():
+    from predictors.lstm import _split_step
+
+    assert _split_step(np.full(128, 41)) == 0            # all equally long: nothing to save
+    assert _split_step(np.array([41] * 120 + [81] * 8)) == 41
+    assert _split_step(np.array([5])) == 0
