@@ -156,6 +156,17 @@ class LearnedFusion:
         x_all = None
         feats = None
         cols = []
+        # the all-channel prefix-statistics sources read the same channels: their running
+        # statistics are computed once (predictors.prefix_stats.evaluate_together)
+        together = [nm for nm in self.names if nm.partition(":")[2] == "all"]
+        shared: dict[str, Any] = {}
+        if len(together) > 1:
+            from predictors.prefix_stats import PrefixSequenceSource, evaluate_together
+
+            if all(isinstance(cheap[nm], PrefixSequenceSource) for nm in together):
+                x_all = self._filled(seg, smask, pad)
+                shared = dict(zip(together, evaluate_together(
+                    [cheap[nm] for nm in together], x_all, mask=all_drop)))
         for name in self.names:
             kind, _, where = name.partition(":")
             if kind == "lstm":
@@ -173,6 +184,8 @@ class LearnedFusion:
                                   expected_length=float(expected_length),
                                   hypothesis=event_hypotheses(self.frame))
                 m = tp.evaluate(None, mask=pad, state=FusionState(batch_shape=(n, l_max)))
+            elif name in shared:
+                m = shared[name]
             elif where == "all":
                 if x_all is None:
                     x_all = self._filled(seg, smask, pad)

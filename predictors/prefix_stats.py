@@ -78,6 +78,7 @@ from evidence.sources import EvidenceSource, FusionState, as_mask
 
 __all__ = ["STATISTICS", "MODELS", "prefix_statistics", "feature_names", "seen_counts",
            "RunningPrefixStats", "TreeEnsemble", "PrefixSequenceSource", "PrefixStatsSource",
+           "evaluate_together",
            "PrefixStatsError", "PrefixStatsFileError"]
 
 #: The statistics per channel, in feature order.
@@ -772,6 +773,71 @@ def _join_arrays(obj: Any, arrays: Any) -> Any:
 # the sources
 # ---------------------------------------------------------------------------
 
+def _per_frame_many(sources: Sequence[PrefixSequenceSource], x: Any, excluded: np.ndarray | None,
+                    param: str, owner: str, want: str) -> list[np.ndarray]:
+    """:meth:`PrefixSequenceSource._per_frame` of several sources of the same input, the
+    running statistics computed once per block of rows."""
+    xs = [src._input(x, param, owner) for src in sources]
+    x = xs[0]
+    lead_t = x.shape[:-1]
+    T, C = x.shape[-2:]
+    B = math.prod(x.shape[:-2])
+    xb = x.reshape(B, T, C)
+    eb = None if excluded is None else np.broadcast_to(excluded, lead_t).reshape(B, T)
+    outs = []
+    for src in sources:
+        n = src.n_classes
+        if want == "mass":
+            out = np.zeros((B, T, 1 << n))
+            out[..., -1] = 1.0
+        else:
+            out = np.full((B, T, n), np.nan)
+        outs.append(out)
+    rows = max(1, _CHUNK // max(1, T * C))
+    for s in range(0, B, rows):
+        seen = _seen(xb[s:s + rows], owner, None if eb is None else eb[s:s + rows], param)
+        if not seen.any():
+            continue
+        st = _batch_stats(xb[s:s + rows], seen)[seen]
+        cnt = np.cumsum(seen, axis=1)[seen]
+        for src, out in zip(sources, outs):
+            out[s:s + rows][seen] = src._outputs(st, cnt, want)
+    return [out.reshape(lead_t + (out.shape[-1],)) for out in outs]
+
+
+def evaluate_together(sources: Sequence[PrefixSequenceSource], x: Any, *,
+                      mask: Any = None) -> list[Mass]:
+    """The masses of several fitted prefix-statistics sources on the same input.
+
+    ``[src.evaluate(x, mask=mask) for src in sources]``, value for value,
+    with the running statistics of ``x`` computed once instead of once per
+    source (the all-channel logistic regression, gradient boosting and
+    evidential k-NN of the learned fusion read the same channels).
+
+    Raises
+    ------
+    PrefixStatsError
+        For an empty list or a source that is not a fitted
+        :class:`PrefixSequenceSource`; the sources' own errors for ``x``.
+    """
+    owner = "predictors.prefix_stats.evaluate_together"
+    sources = list(sources)
+    if not sources or not all(isinstance(s, PrefixSequenceSource) for s in sources):
+        raise PrefixStatsError(f"The 'sources' argument of {owner} must be a non-empty list of "
+                               f"PrefixSequenceSource; got "
+                               f"{[type(s).__name__ for s in sources]} instead.")
+    for src in sources:
+        src._require_fitted("evaluate")
+    first = sources[0]
+    where = f"{first._owner} {first.name!r}"
+    excluded = None
+    if mask is not None:
+        shape = first._input(x, "x", where).shape[:-1]
+        excluded = as_mask(mask, shape, where)
+    values = _per_frame_many(sources, x, excluded, "x", where, "mass")
+    return [Mass(src.frame, v, validate=False) for src, v in zip(sources, values)]
+
+
 class PrefixSequenceSource(EvidenceSource):
     """Base of the sequence sources that classify the prefix statistics of the frames seen so far.
 
@@ -1014,27 +1080,7 @@ class PrefixSequenceSource(EvidenceSource):
     def _per_frame(self, x: Any, excluded: np.ndarray | None, param: str, owner: str,
                    want: str) -> np.ndarray:
         """Mass values ``(*lead, T, 2**n)`` (vacuous where not seen) or probabilities (NaN)."""
-        x = self._input(x, param, owner)
-        lead_t = x.shape[:-1]
-        T, C = x.shape[-2:]
-        B = math.prod(x.shape[:-2])
-        n = self.n_classes
-        xb = x.reshape(B, T, C)
-        eb = None if excluded is None else np.broadcast_to(excluded, lead_t).reshape(B, T)
-        if want == "mass":
-            out = np.zeros((B, T, 1 << n))
-            out[..., -1] = 1.0
-        else:
-            out = np.full((B, T, n), np.nan)
-        rows = max(1, _CHUNK // max(1, T * C))
-        for s in range(0, B, rows):
-            seen = _seen(xb[s:s + rows], owner, None if eb is None else eb[s:s + rows], param)
-            if not seen.any():
-                continue
-            st = _batch_stats(xb[s:s + rows], seen)
-            cnt = np.cumsum(seen, axis=1)
-            out[s:s + rows][seen] = self._outputs(st[seen], cnt[seen], want)
-        return out.reshape(lead_t + (out.shape[-1],))
+        return _per_frame_many([self], x, excluded, param, owner, want)[0]
 
     def _outputs(self, stats: np.ndarray, n: np.ndarray, want: str) -> np.ndarray:
         Z = self._design(stats, n)

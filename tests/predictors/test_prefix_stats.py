@@ -225,6 +225,35 @@ def test_a_masked_frame_is_left_out_as_if_never_recorded(fitted, model, lead):
     np.testing.assert_allclose(src.evaluate(y, mask=mask).values, out, rtol=0, atol=1e-12)
 
 
+@pytest.mark.parametrize("lead", LEADS)
+@pytest.mark.parametrize("masked", [False, True])
+def test_sources_evaluated_together_equal_each_alone(fitted, lead, masked):
+    from predictors.prefix_stats import evaluate_together
+
+    x = queries(lead, T=10, seed=11)
+    mask = np.random.default_rng(4).random(lead + (10,)) < 0.3 if masked else None
+    srcs = [fitted[m] for m in MODELS] + [fitted["logistic"]]
+    together = evaluate_together(srcs, x, mask=mask)
+    assert len(together) == len(srcs)
+    for src, m in zip(srcs, together, strict=True):
+        np.testing.assert_array_equal(m.values, src.evaluate(x, mask=mask).values)
+
+
+def test_evaluate_together_refuses_what_it_cannot_share(fitted):
+    from predictors.prefix_stats import evaluate_together
+
+    with pytest.raises(PrefixStatsError, match=r"'sources' argument of predictors.prefix_stats."
+                                               r"evaluate_together must be a non-empty list of "
+                                               r"PrefixSequenceSource; got \[\] instead"):
+        evaluate_together([], queries((2,)))
+    with pytest.raises(PrefixStatsError, match=r"got \['PrefixStatsSource', 'str'\] instead"):
+        evaluate_together([fitted["logistic"], "boosting"], queries((2,)))
+    with pytest.raises(NotFittedError):
+        evaluate_together([fitted["logistic"], make("logistic")], queries((2,)))
+    with pytest.raises(PrefixStatsError, match="channels"):
+        evaluate_together([fitted["logistic"]], queries((2,))[..., :2])
+
+
 @pytest.mark.parametrize("model", MODELS)
 @pytest.mark.parametrize("lead", LEADS)
 def test_streaming_equals_batch(fitted, model, lead):
