@@ -207,7 +207,7 @@ def fold_diagnostics(model: Any, test: Any, taus: Sequence[float], seed: int,
     l_max = int(test.X.shape[1])
     pad = np.arange(l_max)[None, :] >= lengths[:, None]
     smask = np.repeat(pad[:, :, None], len(model.sensors_), 2)
-    vals = stack.values(model, test, smask, stack.cheap_, stack.expected_length_)  # (N,L,S,4)
+    vals = stack.fitted_values(model, test, smask)  # (N, L, S, 4), kept from the predictions
     core, k = cal.transform(vals, lengths)
     fused = stack.widen(np.asarray(core))     # what the fusion outputs (intervals widened)
     t_seen = np.arange(1, l_max + 1, dtype=np.float64)

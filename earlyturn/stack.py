@@ -386,9 +386,25 @@ class LearnedFusion:
             from evidence.exceptions import NotFittedError
 
             raise NotFittedError("LearnedFusion.fuse: fit the learned fusion first.")
-        vals = self.values(model, test, smask, self.cheap_, self.expected_length_)
+        vals = self.fitted_values(model, test, smask)
         fused, k = self.calibrator_.transform(vals, np.asarray(test.lengths))
         return self.widen(np.asarray(fused)), np.asarray(k)
+
+    def fitted_values(self, model: Any, seg: Any, smask: np.ndarray) -> np.ndarray:
+        """:meth:`values` of the fitted sources (read-only).
+
+        The last result is kept (for the same ``model`` and ``seg`` objects
+        and an equal ``smask``): a fold asks for the clean test masses twice,
+        for its predictions and for its diagnostics.
+        """
+        memo = getattr(self, "_memo", None)
+        if memo is not None and memo[0] is seg and memo[1] is model \
+                and memo[2].shape == smask.shape and np.array_equal(memo[2], smask):
+            return memo[3]
+        vals = self.values(model, seg, smask, self.cheap_, self.expected_length_)
+        vals.flags.writeable = False
+        self._memo = (seg, model, np.array(smask, copy=True), vals)
+        return vals
 
     def widen(self, fused: np.ndarray) -> np.ndarray:
         """The output discount: ``m' = r·m``, ``m'(Ω) += 1 - r`` (``output_reliability_``)."""

@@ -208,6 +208,27 @@ def test_every_sensor_dropped_leaves_only_the_context(learned, split):
             assert np.allclose(vals[:, :, j, 3], 1.0), name
 
 
+def test_fitted_values_are_kept_for_the_same_test_and_mask_only(learned, split):
+    _, _, test = split
+    stack = learned.stack_
+    pad = np.arange(np.asarray(test.X).shape[1])[None, :] >= np.asarray(test.lengths)[:, None]
+    smask = np.repeat(pad[:, :, None], len(learned.sensors_), 2)
+    first = stack.fitted_values(learned, test, smask)
+    np.testing.assert_array_equal(
+        first, stack.values(learned, test, smask, stack.cheap_, stack.expected_length_))
+    assert not first.flags.writeable                      # shared: nobody may write into it
+    assert stack.fitted_values(learned, test, smask.copy()) is first
+    lost = smask.copy()
+    lost[:, :, 0] = True
+    other = stack.fitted_values(learned, test, lost)
+    assert other is not first and not np.array_equal(other, first)
+    np.testing.assert_array_equal(
+        other, stack.values(learned, test, lost, stack.cheap_, stack.expected_length_))
+    from dataclasses import replace as dc_replace
+    twin = dc_replace(test, X=np.array(test.X) + 1.0)      # another test set: not the kept one
+    assert not np.array_equal(stack.fitted_values(learned, twin, smask), first)
+
+
 def test_a_frame_with_every_sensor_dropped_after_data_holds_the_prefix(learned, split):
     """Every sensor dropped at frames 3..5 (after data came): the all-channel sources read
     the held values there, as the single models do, instead of going vacuous; per-sensor
