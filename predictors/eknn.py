@@ -229,28 +229,87 @@ def _labels(y: Any, m: int, n_classes: int, owner: str, name: str = "y",
 
 # --------------------------------------------------------------------------- kernels
 
-def _neighbours(Q: np.ndarray, R: np.ndarray, k: int, *, loo: bool = False,
-                chunk_size: int | None = None, on_block=None) -> tuple[np.ndarray, np.ndarray]:
-    """The ``k`` nearest rows of ``R`` to each row of ``Q``: indices and squared distances.
+#: Extra float32 candidates per query beyond ``k`` (the margin of the certified search).
+F32_MARGIN = 8
+#: References per group in the float32 candidate pre-selection (see :func:`_neighbours`).
+F32_GROUP = 8
+#: Largest absolute value for which the float32 search is tried (squares stay far
+#: from float32 overflow); larger inputs take the float64 search.
+F32_MAX_ABS = 2.0**50
 
-    Sorted by (exact squared distance, index). Candidates are searched on the
-    chunked BLAS form of the distance (``||r||^2 - 2 q.r``, which orders the
-    rows of ``R`` as the distance to ``q`` does); ties at the ``k``-th place
-    go to the lowest index of ``R``. With ``loo`` (``Q is R``) a row is never its own
-    neighbour. ``on_block(a, b, d2)`` sees every block of clipped squared
-    distances (diagonal of the LOO blocks set to 0) before the search.
-    """
+_U32 = 2.0**-24                 # unit roundoff of float32
+_U64 = 2.0**-53                 # unit roundoff of float64
+
+
+def _gamma(n: int, u: float) -> float:
+    """Higham's γ_n = n u / (1 - n u): the relative error bound of an n-term dot product."""
+    return n * u / (1.0 - n * u)
+
+
+def _reference_setup(Q: np.ndarray, R: np.ndarray, chunk_size: int | None):
+    """The augmented matrices of the float64 key ``||r||^2 - 2 q.r`` and the block size."""
     nq, nr = len(Q), len(R)
-    idx = np.empty((nq, k), dtype=np.int64)
-    dist = np.empty((nq, k))
-    if nq == 0:
-        return idx, dist
     rn = np.einsum("ij,ij->i", R, R)
     # ranking key ||r||^2 - 2 q.r (the query's own ||q||^2 does not change the order),
     # as one product of augmented matrices: [q, 1] . [-2r, ||r||^2]
     Ra = np.hstack([-2.0 * R, rn[:, None]])
     Qa = np.hstack([Q, np.ones((nq, 1))])
     step = chunk_size if chunk_size is not None else max(1, BLOCK_VALUES // max(nr, 1))
+    return rn, Ra, Qa, step
+
+
+def _select_f64(d2: np.ndarray, k: int, n_cand: int) -> np.ndarray:
+    """Columns of the ``k`` smallest keys per row of ``d2``, ties at the k-th place to the lowest."""
+    if k < n_cand:
+        sel = _smallest(d2, k)
+        kth = np.take_along_axis(d2, sel, axis=1).max(axis=1)
+        tied = np.flatnonzero((d2 <= kth[:, None]).sum(axis=1) > k)
+        for r in tied:                  # lowest indices among the tie at the k-th place
+            row = d2[r]
+            below = np.flatnonzero(row < kth[r])
+            at = np.flatnonzero(row == kth[r])[: k - len(below)]
+            sel[r] = np.concatenate([below, at])
+        return sel
+    order = np.argsort(d2, axis=1, kind="stable")   # every candidate is a neighbour
+    return order[:, :k]
+
+
+def _finish(q: np.ndarray, R: np.ndarray, sel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Exact squared distances of the selected rows, sorted by (distance, index)."""
+    diff = R[sel]
+    diff -= q[:, None, :]
+    exact = np.einsum("ckd,ckd->ck", diff, diff)
+    order = np.lexsort((sel, exact), axis=-1)
+    return np.take_along_axis(sel, order, axis=1), np.take_along_axis(exact, order, axis=1)
+
+
+def _count(stats: dict | None, **counts: int) -> None:
+    if stats is not None:
+        for key, v in counts.items():
+            stats[key] = stats.get(key, 0) + int(v)
+
+
+def _neighbours_f64(Q: np.ndarray, R: np.ndarray, k: int, *, loo: bool = False,
+                    chunk_size: int | None = None, on_block=None,
+                    stats: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The float64 search: every key from a float64 BLAS product (the reference of :func:`_neighbours`).
+
+    Candidates are ranked on the chunked BLAS form of the distance
+    (``||r||^2 - 2 q.r``, which orders the rows of ``R`` as the distance to
+    ``q`` does); ties at the ``k``-th place go to the lowest index of ``R``;
+    the ``k`` selected rows get their exact squared distance and are sorted
+    by (exact squared distance, index). With ``loo`` (``Q is R``) a row is
+    never its own neighbour. ``on_block(a, b, d2)`` sees every block of
+    clipped squared distances (diagonal of the LOO blocks set to 0) before
+    the search.
+    """
+    nq, nr = len(Q), len(R)
+    idx = np.empty((nq, k), dtype=np.int64)
+    dist = np.empty((nq, k))
+    if nq == 0:
+        return idx, dist
+    rn, Ra, Qa, step = _reference_setup(Q, R, chunk_size)
+    n_cand = nr - 1 if loo else nr
     for a in range(0, nq, step):
         b = min(nq, a + step)
         q = Q[a:b]
@@ -264,24 +323,163 @@ def _neighbours(Q: np.ndarray, R: np.ndarray, k: int, *, loo: bool = False,
             on_block(a, b, full)
         if loo:
             d2[rows, a + rows] = np.inf
-        n_cand = nr - 1 if loo else nr
-        if k < n_cand:
-            sel = _smallest(d2, k)
-            kth = np.take_along_axis(d2, sel, axis=1).max(axis=1)
-            tied = np.flatnonzero((d2 <= kth[:, None]).sum(axis=1) > k)
-            for r in tied:                  # lowest indices among the tie at the k-th place
-                row = d2[r]
-                below = np.flatnonzero(row < kth[r])
-                at = np.flatnonzero(row == kth[r])[: k - len(below)]
-                sel[r] = np.concatenate([below, at])
-        else:                               # every candidate is a neighbour
-            order = np.argsort(d2, axis=1, kind="stable")
-            sel = order[:, :k]
-        diff = R[sel] - q[:, None, :]
-        exact = np.einsum("ckd,ckd->ck", diff, diff)
-        order = np.lexsort((sel, exact), axis=-1)
-        idx[a:b] = np.take_along_axis(sel, order, axis=1)
-        dist[a:b] = np.take_along_axis(exact, order, axis=1)
+        idx[a:b], dist[a:b] = _finish(q, R, _select_f64(d2, k, n_cand))
+    _count(stats, rows=nq, fallback_rows=nq)
+    return idx, dist
+
+
+def _neighbours(Q: np.ndarray, R: np.ndarray, k: int, *, loo: bool = False,
+                chunk_size: int | None = None, on_block=None,
+                stats: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
+    r"""The ``k`` nearest rows of ``R`` to each row of ``Q``: indices and squared distances.
+
+    The result is that of :func:`_neighbours_f64` (same indices, same float64
+    distances, same tie rule: sorted by (exact squared distance, index), ties
+    at the ``k``-th place to the lowest index, ``loo`` excludes the row
+    itself), found by a *certified float32 candidate search*:
+
+    1. The key :math:`t_j = \|r_j\|^2 - 2 q\cdot r_j` is computed for every
+       reference by a float32 BLAS product (about twice as fast as float64),
+       giving :math:`\tilde t_j`. The references are split into groups of
+       ``F32_GROUP``; the ``k' = k + F32_MARGIN`` groups of smallest minimum
+       hold the ``k'`` smallest :math:`\tilde t` (a group without any of
+       them has its minimum above each of the ``k'`` chosen groups' minima),
+       so only those groups are searched. With :math:`s_i` the ``i``-th
+       smallest :math:`\tilde t`, every reference outside the ``i`` smallest
+       has :math:`\tilde t \ge s_i`.
+    2. Error bound. With :math:`u = 2^{-24}`, :math:`\gamma_n = nu/(1-nu)`,
+       ``d`` features, the rounding of the inputs to float32, of
+       :math:`\|r\|^2` (float64, then float32) and the standard bound of an
+       ``n = d + 1`` term float32 dot product give, for every ``j``,
+
+       .. math::
+
+           |\tilde t_j - t_j| \le E = A\,\max_j\|r_j\|^2
+               + B\,2\|q\|\max_j\|r_j\|,
+
+       :math:`A = u + \gamma^{64}_d(1+u) + \gamma_n(1+u)(1+\gamma^{64}_d)`,
+       :math:`B = 2u + u^2 + \gamma_n(1+u)^2` (Cauchy-Schwarz:
+       :math:`\sum_i|q_i r_{ji}| \le \|q\|\|r_j\|`), plus a term for
+       float32 underflow, all enlarged by 1 %. The float64 product that
+       :func:`_neighbours_f64` ranks on has its own error, bounded the same
+       way with float64's :math:`u = 2^{-53}`: :math:`e`.
+    3. Certificate. That search takes the ``k`` smallest float64 keys. They
+       are the ``k`` smallest :math:`\tilde t` if
+       :math:`s_k + E + e < s_{k+1} - E - e`: every one of those is then
+       strictly below every other reference in float64 too (no tie to
+       break). Otherwise the ``k'`` candidates get their exact squared
+       distances :math:`D` (the float64 difference form, relative error
+       :math:`\le \gamma^{64}_{d+3}`, :math:`e_D`); sorted by (``D``, index),
+       the first ``k`` are certified if
+       :math:`D_k + e_D + 2e < D_{k+1} - e_D` (the other candidates) and
+       :math:`D_k + e_D + 2e + E < s_{k'} + \|q\|^2` (every non-candidate).
+       Both are strict and checked with a margin for their own float64
+       rounding: a tie, or a near-tie closer than the bounds, is not
+       certified. NaN fails every comparison.
+    4. Rows that are not certified take the float64 search of their block
+       (the same BLAS product of the same block as :func:`_neighbours_f64`,
+       so the same keys bit for bit). The certified rows' ``k`` neighbours
+       then get their exact distances and sorting exactly as there.
+
+    The whole call takes the float64 search when ``on_block`` is given (it
+    needs the float64 distance block), when ``k'`` is not below the number
+    of candidates, or when an input is non-finite or larger than
+    ``F32_MAX_ABS``. ``stats``, a dict, is incremented by ``rows`` (queries),
+    ``float32_rows`` (certified from the float32 keys alone),
+    ``candidate_rows`` (certified on the candidates' exact distances),
+    ``fallback_rows`` and ``fallback_blocks`` (float64 searches).
+    """
+    nq, nr = len(Q), len(R)
+    d = Q.shape[1] if Q.ndim == 2 else 0
+    n_cand = nr - 1 if loo else nr
+    kp = k + F32_MARGIN
+    if (on_block is not None or nq == 0 or kp >= n_cand
+            or not (np.isfinite(Q).all() and np.isfinite(R).all())
+            or max(np.abs(Q).max(initial=0.0), np.abs(R).max(initial=0.0)) > F32_MAX_ABS):
+        return _neighbours_f64(Q, R, k, loo=loo, chunk_size=chunk_size, on_block=on_block,
+                               stats=stats)
+    idx = np.empty((nq, k), dtype=np.int64)
+    dist = np.empty((nq, k))
+    rn, Ra, Qa, step = _reference_setup(Q, R, chunk_size)
+
+    # error bounds (step 2): per query, uniform over the references
+    g64d, g64n, g32n = _gamma(d, _U64), _gamma(d + 1, _U64), _gamma(d + 1, _U32)
+    rn_max = float(rn.max()) * (1.0 + g64d)
+    r_max = np.sqrt(rn_max)
+    qnorm2 = np.einsum("ij,ij->i", Q, Q)
+    qnorm = np.sqrt(qnorm2)
+    u = _U32
+    A = u + g64d * (1 + u) + g32n * (1 + u) * (1 + g64d)
+    B = 2 * u + u * u + g32n * (1 + u) ** 2
+    E = 1.01 * (A * rn_max + B * 2.0 * qnorm * r_max
+                + 2.0**-146 * (np.sqrt(d) * (qnorm + r_max) + d + 2))
+    e64 = 1.01 * (g64d * rn_max + g64n * ((1 + g64d) * rn_max + 2.0 * qnorm * r_max)
+                  + 2.0**-1070 * (np.sqrt(d) * (qnorm + r_max) + d + 2))
+    gD = 1.01 * _gamma(d + 3, _U64)
+    tiny = (2 * d + 8) * 2.0**-1070                 # float64 underflow in D
+
+    # float32 references, padded to whole groups (step 1)
+    group = max(1, min(F32_GROUP, nr // (4 * kp)))
+    n_groups = -(-nr // group)
+    Ra32 = np.zeros((group * n_groups, d + 1), dtype=np.float32)
+    Ra32[:nr] = Ra
+    Qa32 = Qa.astype(np.float32)
+    offsets = n_groups * np.arange(group)           # group t = columns t, t + n_groups, ...
+
+    for a in range(0, nq, step):
+        b = min(nq, a + step)
+        rows = np.arange(b - a)
+        q = Q[a:b]
+        t32 = Qa32[a:b] @ Ra32.T
+        t32[:, nr:] = np.inf
+        if loo:
+            t32[rows, a + rows] = np.inf
+        minima = t32.reshape(b - a, group, n_groups).min(axis=1)
+        cols = (_smallest(minima, kp)[:, :, None] + offsets).reshape(b - a, -1)
+        vals = t32[rows[:, None], cols]
+        # the k' smallest t32 first, with s[:, i] the (i+1)-th smallest for i = k-1, k, k'-1
+        order = np.argpartition(vals, [k - 1, k, kp - 1], axis=1)[:, :kp]
+        cand = cols[rows[:, None], order]
+        s = vals[rows[:, None], order].astype(np.float64)
+        Eq, eq = E[a:b], e64[a:b]
+
+        # step 3, float32 keys alone
+        gap = s[:, k] - s[:, k - 1]
+        margin = 2.0 * (Eq + eq) + 4 * _U64 * (np.abs(s[:, k]) + np.abs(s[:, k - 1]))
+        ok32 = gap > margin
+        sel = cand[:, :k].copy()
+
+        # step 3, exact distances of the candidates of the other rows
+        rest = np.flatnonzero(~ok32)
+        okD = np.zeros(b - a, dtype=bool)
+        if len(rest):
+            c = cand[rest]
+            diff = R[c] - q[rest, None, :]
+            D = np.einsum("ckd,ckd->ck", diff, diff)
+            o = np.lexsort((c, D), axis=-1)
+            c, D = np.take_along_axis(c, o, axis=1), np.take_along_axis(D, o, axis=1)
+            Dk, Dk1 = D[:, k - 1], D[:, k]
+            upper = Dk + gD * Dk + tiny + 2.0 * eq[rest]
+            inside = upper + 4 * _U64 * (Dk + Dk1) < Dk1 - gD * Dk1 - tiny
+            qn = qnorm2[a:b][rest]
+            lower = s[rest, kp - 1] + qn - g64d * qn
+            outside = (upper + Eq[rest]
+                       + 8 * _U64 * (upper + Eq[rest] + np.abs(s[rest, kp - 1]) + qn)) < lower
+            good = inside & outside
+            okD[rest[good]] = True
+            sel[rest[good]] = c[good, :k]
+        ok = ok32 | okD
+        idx[a:b], dist[a:b] = _finish(q, R, sel)
+
+        # step 4: the float64 search of this block for the rows left
+        bad = np.flatnonzero(~ok)
+        if len(bad):
+            d2 = Qa[a:b] @ Ra.T
+            if loo:
+                d2[rows, a + rows] = np.inf
+            idx[a + bad], dist[a + bad] = _finish(q[bad], R, _select_f64(d2[bad], k, n_cand))
+        _count(stats, rows=b - a, float32_rows=ok32.sum(), candidate_rows=okD.sum(),
+               fallback_rows=len(bad), fallback_blocks=bool(len(bad)))
     return idx, dist
 
 

@@ -16,7 +16,7 @@ from scipy.optimize import check_grad
 import evidence as ev
 from evidence.exceptions import NotFittedError
 from predictors.exceptions import PredictorError
-from predictors.eknn import EKNN, EKNNError, _LOOObjective, _neighbours
+from predictors.eknn import EKNN, EKNNError, _LOOObjective, _neighbours, _neighbours_f64
 
 ALPHA = 0.95
 
@@ -318,6 +318,125 @@ def test_threaded_search_equals_single_thread_and_the_model_pickles(monkeypatch)
     monkeypatch.setattr(eknn, "SEARCH_THREADS", 1)
     np.testing.assert_array_equal(model.mass_values(Q), threaded)
     np.testing.assert_array_equal(pickle.loads(pickle.dumps(model)).mass_values(Q), threaded)
+
+
+# ----------------------------------------------------------------- certified float32 search
+
+@st.composite
+def _search_problems(draw):
+    kind = draw(st.sampled_from(["gauss", "integer", "duplicated", "offset", "tiny"]))
+    nr = draw(st.integers(2, 90))
+    nq = draw(st.integers(1, 40))
+    d = draw(st.integers(1, 12))
+    loo = draw(st.booleans())
+    seed = draw(st.integers(0, 2**32 - 1))
+    rng = np.random.default_rng(seed)
+    if kind == "integer":
+        R = rng.integers(-3, 4, (nr, d)).astype(float)     # many exact ties
+    elif kind == "offset":
+        R = 1e4 + 1e-3 * rng.normal(size=(nr, d))          # float32 cannot rank these
+    elif kind == "tiny":
+        R = 1e-30 * rng.normal(size=(nr, d))
+    else:
+        R = rng.normal(size=(nr, d))
+    if kind == "duplicated":
+        R = R[rng.integers(0, max(1, nr // 3), nr)]       # duplicated rows
+    Q = R if loo else np.vstack([R[rng.integers(0, nr, nq // 2)],
+                                 R[:1] + rng.normal(size=(nq - nq // 2, d)) * R.std()])
+    n_cand = nr - 1 if loo else nr
+    k = min(draw(st.integers(1, 30)), max(n_cand, 1))     # k >= n_cand included
+    chunk = draw(st.sampled_from([None, 1, 3, 17]))
+    return Q, R, k, loo, chunk
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(_search_problems())
+def test_certified_search_equals_the_float64_search(problem):
+    Q, R, k, loo, chunk = problem
+    if loo and len(R) < 2:
+        return
+    stats: dict = {}
+    idx, d2 = _neighbours(Q, R, k, loo=loo, chunk_size=chunk, stats=stats)
+    ref_idx, ref_d2 = _neighbours_f64(Q, R, k, loo=loo, chunk_size=chunk)
+    np.testing.assert_array_equal(idx, ref_idx)
+    np.testing.assert_array_equal(d2, ref_d2)
+    assert d2.dtype == np.float64 and idx.dtype == np.int64
+    assert stats["rows"] == len(Q)
+    assert (stats.get("float32_rows", 0) + stats.get("candidate_rows", 0)
+            + stats["fallback_rows"]) == len(Q)
+    if loo:
+        assert not (idx == np.arange(len(Q))[:, None]).any()
+
+
+def test_certified_search_on_a_larger_problem_with_both_certificates():
+    rng = np.random.default_rng(3)
+    R = rng.normal(size=(600, 20))
+    Q = rng.normal(size=(300, 20))
+    for loo, QQ in ((False, Q), (True, R)):
+        stats: dict = {}
+        got = _neighbours(QQ, R, 7, loo=loo, stats=stats)
+        ref = _neighbours_f64(QQ, R, 7, loo=loo)
+        np.testing.assert_array_equal(got[0], ref[0])
+        np.testing.assert_array_equal(got[1], ref[1])
+        assert stats["float32_rows"] > 0 and stats["fallback_rows"] == 0
+
+
+def _naive_float32_top(Q, R, k):
+    """The k smallest float32 keys, taken without any certificate (what a skipped check returns)."""
+    rn = np.einsum("ij,ij->i", R, R)
+    t = (np.hstack([Q, np.ones((len(Q), 1))]).astype(np.float32)
+         @ np.hstack([-2.0 * R, rn[:, None]]).astype(np.float32).T)
+    return np.sort(np.argsort(t, axis=1, kind="stable")[:, :k], axis=1)
+
+
+def test_near_ties_below_float32_resolution_take_the_float64_search():
+    # 200 references on a thin shell around a query far from the origin: their
+    # distances differ by 1e-6 relative, far below the float32 key's error there
+    rng = np.random.default_rng(5)
+    d, k = 16, 10
+    q = np.full((1, d), 50.0)
+    v = rng.normal(size=(200, d))
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    R = q + v * (1.0 + 1e-6 * rng.permutation(200))[:, None]
+    R = np.vstack([R, rng.normal(size=(300, d)) * 5.0])      # and far-away others
+    stats: dict = {}
+    idx, d2 = _neighbours(q, R, k, stats=stats)
+    ref_idx, ref_d2 = _neighbours_f64(q, R, k)
+    np.testing.assert_array_equal(idx, ref_idx)
+    np.testing.assert_array_equal(d2, ref_d2)
+    assert stats["fallback_rows"] == 1 and stats["fallback_blocks"] == 1
+    # the float32 ranking alone is wrong here: without the certificate the result would differ
+    assert not np.array_equal(_naive_float32_top(q, R, k), np.sort(ref_idx, axis=1))
+
+
+def test_an_exact_tie_at_the_kth_place_is_not_certified_and_goes_to_the_lowest_index():
+    rng = np.random.default_rng(6)
+    R = rng.normal(size=(100, 5)) + 10.0                      # all far from the queries
+    R[[40, 7, 90]] = [[1.0, 0, 0, 0, 0], [0, 1.0, 0, 0, 0], [0, 0, 1.0, 0, 0]]
+    Q = np.zeros((1, 5))                                     # rows 7, 40, 90 tie at d2 = 1
+    stats: dict = {}
+    idx, d2 = _neighbours(Q, R, 2, stats=stats)
+    np.testing.assert_array_equal(idx, [[7, 40]])
+    np.testing.assert_array_equal(d2, [[1.0, 1.0]])
+    assert stats["fallback_rows"] == 1
+    ref = _neighbours_f64(Q, R, 2)
+    np.testing.assert_array_equal(idx, ref[0])
+
+
+def test_on_block_and_non_finite_inputs_keep_the_float64_search():
+    rng = np.random.default_rng(7)
+    R = rng.normal(size=(80, 3))
+    seen = []
+    stats: dict = {}
+    got = _neighbours(R, R, 4, loo=True, on_block=lambda a, b, d2: seen.append((a, b)),
+                      stats=stats)
+    ref = _neighbours_f64(R, R, 4, loo=True)
+    np.testing.assert_array_equal(got[0], ref[0])
+    assert seen == [(0, 80)] and stats == {"rows": 80, "fallback_rows": 80}
+    Q = np.array([[np.inf, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    stats = {}
+    _neighbours(Q, R, 3, stats=stats)
+    assert stats["fallback_rows"] == 2
 
 
 @st.composite
