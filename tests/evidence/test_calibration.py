@@ -394,6 +394,8 @@ def test_the_fitted_model_is_causal(fitted, i):
     rng = np.random.default_rng(i)
     changed[:, i + 1:] = random_masses(rng, changed[:, i + 1:].shape[:-1], 2)
     fused2, K2 = cal.transform(changed)
+    # exact by construction: the same transform on the same shapes (only values after frame i
+    # differ), so frames 0..i go through the very same operations in the same order
     np.testing.assert_array_equal(fused2[:, :i + 1], fused[:, :i + 1])
     np.testing.assert_array_equal(K2[:, :i + 1], K[:, :i + 1])
     assert not np.allclose(fused2[:, i + 1:], fused[:, i + 1:])
@@ -434,9 +436,11 @@ def test_frames_after_the_length_are_ignored_and_come_out_vacuous(fitted):
     fused, K = cal.transform(padded, lengths)
     assert np.all(fused[~valid] == [0, 0, 0, 1]) and np.all(K[~valid] == 0)
     full, fullK = cal.transform(values)
+    # exact by construction: the same shapes through the same code; the padding (after every
+    # valid frame of its row) is replaced before the arithmetic and the model is causal
     np.testing.assert_array_equal(fused[valid], full[valid])
     refit = FusionCalibrator(BIN, recursion=True, sources=cal.sources).fit(padded, y, lengths, at)
-    np.testing.assert_array_equal(refit.weights_, cal.weights_)
+    np.testing.assert_array_equal(refit.weights_, cal.weights_)     # the same objective, same shapes
 
 
 def test_total_conflict_by_underflow_is_the_vacuous_mass_with_k_one():
@@ -480,7 +484,7 @@ def test_to_dict_from_dict_round_trips_through_plain_json(fitted):
     assert back.t_ref_ == cal.t_ref_ and back.nll_ == cal.nll_ and back.source_names_ == cal.source_names_
     assert back.half_life_ == cal.half_life_
     for a, b in zip(back.transform(values), cal.transform(values)):
-        np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(a, b)   # exact: the same weights through the same code and shapes
     params = back.params_
     assert set(params) == {"weights", "recursion_weight"}
     assert params["weights"].shape == (3, 2, 2)

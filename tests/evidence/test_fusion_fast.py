@@ -220,4 +220,6 @@ def test_threads_do_not_share_scratch_space():
     with ThreadPoolExecutor(4) as pool:
         concurrent = list(pool.map(lambda job: job[0].run(job[1], dropout=job[2]), jobs * 2))
     for i, trace in enumerate(concurrent):
+        # exact by construction: the same job (same fusion, inputs and shapes) run twice; any
+        # difference could only come from a shared workspace
         assert trace.allclose(sequential[i % len(jobs)], rtol=0, atol=0)

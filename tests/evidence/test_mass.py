@@ -253,7 +253,7 @@ def test_the_short_inverse_constructors_are_deprecated_aliases(old, new):
     fn = {"from_belief": m.belief, "from_plausibility": m.plausibility, "from_commonality": m.commonality}[new]()
     with pytest.warns(DeprecationWarning, match=rf"Mass\.{old}\(\) is deprecated .* use Mass\.{new}\(\)"):
         got = getattr(ev.Mass, old)(F2, fn)
-    np.testing.assert_array_equal(got.values, getattr(ev.Mass, new)(F2, fn).values)
+    np.testing.assert_array_equal(got.values, getattr(ev.Mass, new)(F2, fn).values)  # exact: the alias calls the new name
 
 
 # ---------------------------------------------------------------------------
@@ -371,5 +371,5 @@ def test_cached_transform_cannot_be_corrupted_by_callers():
     pl = m.plausibility().copy()
     for out in (m.implicability(), m.belief(), m.plausibility()):
         out[...] = -1.0                       # callers own what they get back
-    np.testing.assert_array_equal(m.plausibility(), pl)
+    np.testing.assert_array_equal(m.plausibility(), pl)   # exact: the same call on the same mass
     np.testing.assert_allclose(m.belief()[F3.full], 1.0)

@@ -173,7 +173,7 @@ def test_the_short_method_strings_are_deprecated(old, new):
     fn = {"bel": "singleton_bel", "pl": "singleton_pl"}[old]
     with pytest.warns(DeprecationWarning, match=rf"{fn}\(\) is deprecated"):
         vals = getattr(decision, fn)(m)
-    np.testing.assert_array_equal(vals, getattr(decision, f"singleton_{new}")(m))
+    np.testing.assert_array_equal(vals, getattr(decision, f"singleton_{new}")(m))   # exact: the alias calls the new name
 
 
 @given(m=evs.masses(SMALL, evs.batch_shapes()))

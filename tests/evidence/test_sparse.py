@@ -471,6 +471,7 @@ def test_conflict_right_after_combine_reads_the_same_fold_and_only_for_the_same_
     monkeypatch.setattr(_sparse, "_fold", lambda *x, **k: calls.append(1) or real(*x, **k))
     ev.combine([a, b])
     assert len(calls) == 1
+    # exact by construction: every value is the same fold (_fold) of the same masses in the same order
     np.testing.assert_array_equal(ev.conflict([a, b]), fresh["ab"])
     assert len(calls) == 1                                  # read, not folded again
     np.testing.assert_array_equal(ev.conflict([a, c]), fresh["ac"])

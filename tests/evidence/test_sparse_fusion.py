@@ -77,7 +77,13 @@ def test_sparse_fusion_equals_dense_fusion_where_both_fit(topology, lead):
     assert isinstance(ts.fused, ev.SparseMass) and isinstance(td.fused, ev.Mass)
     assert ts.fused.allclose(td.fused, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(ts.conflict, td.conflict, rtol=1e-12, atol=1e-12)
-    np.testing.assert_array_equal(ts.decision, td.decision)
+    # decisions are labels from two routes (sparse and dense arithmetic, equal to ~1e-12): compare
+    # them where the pignistic choice is clear; a near-tie (e.g. mass on a union of two classes)
+    # may fall either way
+    betp = np.sort(td.fused.pignistic(on_total_conflict="nan"), axis=-1)
+    clear = (betp[..., -1] - betp[..., -2] > 1e-9) | (td.decision == -1)
+    np.testing.assert_array_equal(ts.decision[clear], td.decision[clear])
+    assert clear.mean() > 0.5
     np.testing.assert_array_equal(ts.present, td.present)
     np.testing.assert_allclose(ts.belief("c1"), td.belief("c1"), rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(ts.plausibility(), td.plausibility(), rtol=1e-12, atol=1e-12)
