@@ -184,6 +184,7 @@ def test_fewer_training_vectors_than_k():
     model = EKNN(2, k=10, optimize=False, standardize=False).fit(Z3, Y3)
     same = EKNN(2, k=3, optimize=False, standardize=False).fit(Z3, Y3)
     Q = np.array([[-1.0], [2.0]])
+    # exact by construction: k is clipped to the 3 training vectors, so both take the same k
     np.testing.assert_array_equal(model.mass_values(Q), same.mass_values(Q))
 
 
@@ -194,6 +195,7 @@ def test_ties_go_to_the_canonical_order_and_row_order_does_not_matter():
     model = EKNN(2, k=1, optimize=False, standardize=False).fit(Z, y)
     flipped = EKNN(2, k=1, optimize=False, standardize=False).fit(Z[::-1], y[::-1])
     v = model.mass_values(np.array([[0.0]]))
+    # exact by construction: one feature of small integers (distances exact in any order), k = 1
     np.testing.assert_array_equal(v, flipped.mass_values(np.array([[0.0]])))
     assert v[0, 0b10] > 0 and v[0, 0b01] == 0      # the lexicographically first (-1, class 1)
 
@@ -206,7 +208,7 @@ def test_optimisation_lowers_the_loo_loss_and_improves_accuracy():
     Zt, yt = _two_gaussians(rng, 5000)
     init = EKNN(2, k=30, optimize=False).fit(Z, y)
     fitted = EKNN(2, k=30).fit(Z, y)
-    np.testing.assert_array_equal(fitted.gamma_init_, init.gamma_)
+    np.testing.assert_array_equal(fitted.gamma_init_, init.gamma_)   # exact: the same initialisation code on the same data
     assert fitted.loss_init_ == pytest.approx(init.loss_, rel=1e-12)
     assert fitted.loss_ < 0.7 * init.loss_
     assert fitted.n_iter_ > 0 and not np.allclose(fitted.gamma_, init.gamma_)
@@ -248,6 +250,7 @@ def test_to_dict_json_round_trip_gives_identical_output():
     d = model.to_dict()
     text = json.dumps({key: v.tolist() if isinstance(v, np.ndarray) else v for key, v in d.items()})
     back = EKNN.from_dict(json.loads(text))
+    # exact by construction: floats round-trip through JSON unchanged, then the same code and shapes
     np.testing.assert_array_equal(back.mass_values(Q), model.mass_values(Q))
     np.testing.assert_array_equal(back.gamma_, model.gamma_)
     assert back.loss_ == model.loss_ and back.get_params() == model.get_params()
@@ -259,6 +262,7 @@ def test_npz_round_trip_needs_no_pickle(tmp_path):
     with np.load(path, allow_pickle=False) as f:            # would raise on an object array
         assert all(f[key].dtype != object for key in f.files)
     back = EKNN.load(path)
+    # exact by construction (here and below): the stored arrays come back unchanged, same code and shapes
     np.testing.assert_array_equal(back.mass_values(Q), model.mass_values(Q))
     # the dict itself goes through np.savez once None is kept out of it
     d = model.to_dict()
@@ -280,7 +284,7 @@ def test_deterministic_under_a_seed_and_stratified_subsample():
     a = EKNN(2, k=5, max_train=100, seed=7).fit(Z, y)
     b = EKNN(2, k=5, max_train=100, seed=7).fit(Z, y)
     c = EKNN(2, k=5, max_train=100, seed=8).fit(Z, y)
-    np.testing.assert_array_equal(a.mass_values(Q), b.mass_values(Q))
+    np.testing.assert_array_equal(a.mass_values(Q), b.mass_values(Q))   # exact: the same fit twice, same shapes
     np.testing.assert_array_equal(a.reference_, b.reference_)
     assert not np.array_equal(a.reference_, c.reference_)
     assert len(a.reference_) == 100
@@ -316,6 +320,8 @@ def test_threaded_search_equals_single_thread_and_the_model_pickles(monkeypatch)
     monkeypatch.setattr(eknn, "SEARCH_THREADS", 4)
     threaded = model.mass_values(Q)
     monkeypatch.setattr(eknn, "SEARCH_THREADS", 1)
+    # exact by construction: the threads only split the per-row selection (argpartition) of the
+    # same BLAS blocks; every float is computed by the same operations on the same shapes
     np.testing.assert_array_equal(model.mass_values(Q), threaded)
     np.testing.assert_array_equal(pickle.loads(pickle.dumps(model)).mass_values(Q), threaded)
 
@@ -358,6 +364,11 @@ def test_certified_search_equals_the_float64_search(problem):
     stats: dict = {}
     idx, d2 = _neighbours(Q, R, k, loo=loo, chunk_size=chunk, stats=stats)
     ref_idx, ref_d2 = _neighbours_f64(Q, R, k, loo=loo, chunk_size=chunk)
+    # exact by construction (the documented equivalence, also in the tests below): a certified
+    # row's k neighbours are those of the float64 search (a rigorous bound, not a tolerance),
+    # an uncertified row takes the very BLAS product of the very block _neighbours_f64 forms,
+    # and both routes give the selected rows their distances by the same _finish (an einsum over
+    # the d features of each row, in the same order whatever the number of rows)
     np.testing.assert_array_equal(idx, ref_idx)
     np.testing.assert_array_equal(d2, ref_d2)
     assert d2.dtype == np.float64 and idx.dtype == np.int64

@@ -13,6 +13,12 @@ from predictors.health import HealthError, SensorHealth, sidak
 
 SENSORS = ["a", "a", "a", "b", "b"]
 
+# The exact comparisons of p-values below (batch rows alone, truncated, streamed, a masked gap)
+# are exact by construction: the recursion is elementwise and runs frame by frame through the
+# same _Detector.update in every route, the statistics are elementwise plus np.einsum without
+# optimize (numpy's own loop, no BLAS, summing over the channels in the same order whatever the
+# batch shape), and a p-value is a rank among the reference statistics, (count + 1) / (n + 1).
+
 
 def walks(n: int, l_max: int = 30, seed: int = 0, c: int = 5) -> np.ndarray:
     """Healthy data: per-channel random walks with per-segment offsets and noise."""
@@ -121,6 +127,7 @@ def test_masked_frames_leave_the_state_as_it_was(fitted):
     mask[:, 10:15] = True
     with_gap = fitted.p_values(x, mask=mask)
     cut = fitted.p_values(np.concatenate([x[:, :10], x[:, 15:]], axis=1))
+    # exact by construction (see the top): a masked frame leaves the state bit for bit as it was
     np.testing.assert_allclose(with_gap[:, 15:], cut[:, 10:], rtol=0, atol=0)
 
 

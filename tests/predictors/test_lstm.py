@@ -522,7 +522,7 @@ def test_joblib_round_trip(fitted, data, tmp_path):
     X, _, lengths, _ = data
     joblib.dump(fitted, tmp_path / "s.joblib")
     back = joblib.load(tmp_path / "s.joblib")
-    np.testing.assert_array_equal(back.predict_proba(X, lengths), fitted.predict_proba(X, lengths))
+    np.testing.assert_array_equal(back.predict_proba(X, lengths), fitted.predict_proba(X, lengths))   # exact: same weights, code, shapes
 
 
 
@@ -580,7 +580,7 @@ def test_inference_is_repeatable_and_lead_copies_agree(fitted):
     """The kit skips these for stochastic sources; the LSTM is stochastic in training only."""
     x = np.random.default_rng(6).normal(size=(5, 3))
     one = fitted.evaluate(x).values
-    np.testing.assert_array_equal(fitted.evaluate(x).values, one)
+    np.testing.assert_array_equal(fitted.evaluate(x).values, one)   # exact: the same call, same shapes
     for lead in ((2,), (2, 3)):
         many = fitted.evaluate(np.broadcast_to(x, lead + x.shape).copy()).values
         np.testing.assert_allclose(many, np.broadcast_to(one, lead + one.shape), rtol=0, atol=1e-15)
@@ -709,11 +709,15 @@ def test_a_batch_cut_in_time_gives_the_logits_of_one_padded_call(target, batch):
     m = mask[idx, :lb]
     ref, ref_labels = net(xt[idx, :lb])[m], yt[idx][:, None].expand(-1, lb)[m]
     assert logits.shape == ref.shape
-    order = np.lexsort(ref.detach().numpy().T)
-    mine = np.lexsort(logits.detach().numpy().T)
-    np.testing.assert_allclose(logits.detach().numpy()[mine], ref.detach().numpy()[order],
-                               rtol=0, atol=1e-5)
-    np.testing.assert_array_equal(labels.numpy()[mine], ref_labels.numpy()[order])
+    # the rows come in another order and the two calls run torch's LSTM on other batch sizes and
+    # lengths (float32, last-bit differences): sorting both on the float values could put two
+    # close rows in different orders, so match each row to its nearest one instead (rows of
+    # random inputs are far apart in all three logits) and check that this is a bijection
+    got, want = logits.detach().numpy(), ref.detach().numpy()
+    match = np.abs(got[:, None, :] - want[None, :, :]).max(axis=-1).argmin(axis=1)
+    np.testing.assert_array_equal(np.sort(match), np.arange(len(want)))
+    np.testing.assert_allclose(got, want[match], rtol=0, atol=1e-5)
+    np.testing.assert_array_equal(labels.numpy(), ref_labels.numpy()[match])   # integer labels
     if batch == 64:
         assert _split_step(counts[idx.numpy()]) > 0     # the cut is taken on such a batch
 

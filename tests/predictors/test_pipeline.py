@@ -173,7 +173,7 @@ def test_clone_pickle_repr_and_errors():
     with pytest.raises(NotFittedError):
         c.evaluate(X)
     back = pickle.loads(pickle.dumps(src))
-    np.testing.assert_array_equal(back.evaluate(X).values, src.evaluate(X).values)
+    np.testing.assert_array_equal(back.evaluate(X).values, src.evaluate(X).values)   # exact: a copy, same code and shapes
     assert repr(src).startswith("Featurized(FeaturePipeline('te_3') [fitted, m=3], ToySource(")
     assert Featurized(FeaturePipeline(), ToySource(), name="myo").name == "myo"
     with pytest.raises(TypeError, match="'pipeline' parameter of Featurized must be a "

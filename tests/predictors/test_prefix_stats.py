@@ -153,6 +153,9 @@ def test_prefix_statistics_are_causal_and_stream_bit_for_bit(case):
     full = prefix_statistics(x, mask=mask)
     T = x.shape[-2]
     run = RunningPrefixStats(x.shape[:-2], x.shape[-1])
+    # exact by construction: the running sums are cumsum (sequential along time, so a prefix of a
+    # longer call is the call on the prefix) and the stream adds the same terms in the same order;
+    # both end in the same _finish; everything is elementwise (no BLAS, no pairwise sums)
     for i in range(T):
         cut = prefix_statistics(x[..., :i + 1, :], mask=mask[..., :i + 1])
         assert np.array_equal(cut[..., i, :], full[..., i, :], equal_nan=True)
@@ -167,7 +170,7 @@ def test_prefix_statistics_examples_and_names():
     assert np.isnan(prefix_statistics(x, mask=np.array([True, False, False, False]))[0]).all()
     np.testing.assert_allclose(f[3], [2.0, 11.0, math.sqrt(2 / 3), math.sqrt(2.0), 1.0, 10.0,
                                       3.0, 13.0, 1.0, 3.0])
-    assert np.array_equal(f[2], f[1])
+    assert np.array_equal(f[2], f[1])          # exact: a missing frame adds 0.0 to every sum
     assert feature_names(["p", "q"], time_feature=True) == [
         "p:mean", "q:mean", "p:std", "q:std", "p:min", "q:min", "p:max", "q:max",
         "p:delta", "q:delta", "log_t"]
@@ -182,7 +185,7 @@ def test_a_partly_missing_frame_is_an_error_unless_it_is_left_out():
     with pytest.raises(PrefixStatsError, match=r"'x' argument of .*prefix_statistics.* index \(1,\)"):
         prefix_statistics(x)
     f = prefix_statistics(x, mask=np.array([False, True, False]))
-    assert f[1].tolist() == f[0].tolist()
+    assert f[1].tolist() == f[0].tolist()      # exact: a left-out frame adds 0.0 to every sum
     assert np.isfinite(prefix_statistics(x, np.int64(1))).all()
 
 
@@ -235,6 +238,8 @@ def test_sources_evaluated_together_equal_each_alone(fitted, lead, masked):
     srcs = [fitted[m] for m in MODELS] + [fitted["logistic"]]
     together = evaluate_together(srcs, x, mask=mask)
     assert len(together) == len(srcs)
+    # exact by construction: evaluate is _per_frame_many([src]), the same blocks of rows and the
+    # same model call on the same shapes
     for src, m in zip(srcs, together, strict=True):
         np.testing.assert_array_equal(m.values, src.evaluate(x, mask=mask).values)
 
@@ -489,6 +494,7 @@ def test_save_load_gives_identical_output(fitted, model, tmp_path):
     x = queries((3,), T=9)
     want_m, want_p = src.evaluate(x).values, src.predict_proba(x)
     for path in (tmp_path / "m", config, config.with_suffix(".npz")):
+        # exact by construction: the stored arrays come back unchanged, same code and shapes
         back = type(src).load(path)
         assert type(back) is type(src) and back.get_params() == src.get_params()
         assert np.array_equal(back.evaluate(x).values, want_m)
@@ -520,6 +526,7 @@ def test_a_loaded_source_predicts_without_sklearn(fitted, tmp_path, monkeypatch)
     x = queries((2,), T=5)
     for m, path in paths.items():
         back = PrefixStatsSource.load(path)
+        # exact: the fitted source predicts with the same own code (no sklearn) on the same arrays
         assert np.array_equal(back.evaluate(x).values, fitted[m].evaluate(x).values)
 
 
@@ -593,7 +600,7 @@ def test_equal_seeds_give_equal_boosting_and_a_pickled_stream_starts_fresh(fitte
     a = make("boosting", seed=3).fit(X, y, lengths=lengths)
     b = make("boosting", seed=3).fit(X, y, lengths=lengths)
     x = queries((2,), T=6)
-    assert np.array_equal(a.evaluate(x).values, b.evaluate(x).values)
+    assert np.array_equal(a.evaluate(x).values, b.evaluate(x).values)   # exact: the same fit twice
     src = fitted["logistic"]
     src.reset((2,))
     src.step(x[:, 1])
@@ -708,5 +715,5 @@ def test_the_eknn_model_of_prefix_stats_source_saves_and_loads(tmp_path):
     assert type(src) is PrefixStatsSource
     back = PrefixStatsSource.load(src.save(tmp_path / "e.json"))
     x = queries((2,), T=6)
-    assert np.array_equal(back.evaluate(x).values, src.evaluate(x).values)
+    assert np.array_equal(back.evaluate(x).values, src.evaluate(x).values)   # exact: a file round trip
     assert back._model.model.get_params() == src._model.model.get_params()

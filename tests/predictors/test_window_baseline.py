@@ -83,6 +83,8 @@ def test_window_statistics_pad_after_lengths_and_batch_equals_one_by_one(toy):
     for r in range(toy.n_recordings):
         n = int(toy.lengths[r])
         assert np.isnan(f[r, n:]).all()
+        # exact by construction: the batch runs _one_recording on each recording's own frames,
+        # the same call on the same shape as the recording alone
         assert np.array_equal(f[r, :n], window_statistics(toy.frames(r), 10), equal_nan=True)
 
 
@@ -208,7 +210,7 @@ def test_training_frames_are_drawn_seeded(toy):
     a = WindowBaseline(toy.frame_rate, max_frames=500, seed=3).fit(toy.X, y, toy.lengths)
     b = WindowBaseline(toy.frame_rate, max_frames=500, seed=3).fit(toy.X, y, toy.lengths)
     c = WindowBaseline(toy.frame_rate, max_frames=500, seed=4).fit(toy.X, y, toy.lengths)
-    assert a.n_frames_ == 500 and np.array_equal(a.coef_, b.coef_)
+    assert a.n_frames_ == 500 and np.array_equal(a.coef_, b.coef_)   # exact: the same fit twice
     assert not np.array_equal(a.coef_, c.coef_)
     full = WindowBaseline(toy.frame_rate, max_frames=None).fit(toy.X, y, toy.lengths)
     assert full.n_frames_ == int(toy.lengths.sum())
@@ -224,6 +226,7 @@ def test_save_and_load(fitted, split, tmp_path):
     assert cfg == tmp_path / "model" / "window_baseline.json"
     back = WindowBaseline.load(tmp_path / "model")
     assert back.get_params() == fitted.get_params()
+    # exact by construction: the stored arrays come back unchanged, same code and shapes
     assert np.array_equal(back.predict_proba(test.X, test.lengths),
                           fitted.predict_proba(test.X, test.lengths), equal_nan=True)
     assert WindowBaseline.load(fitted.save(tmp_path / "m.npz")).n_classes_ == fitted.n_classes_
