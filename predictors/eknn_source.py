@@ -98,7 +98,8 @@ class EKNNSource(PrefixSequenceSource):
         return {"k": self.k, "alpha": self.alpha, "beta": self.beta, "optimize": self.optimize,
                 "max_train": self.max_train, "seed": self.seed, "standardize": False}
 
-    def _fit_model(self, Z: np.ndarray, y: np.ndarray, w: np.ndarray, mult: np.ndarray) -> Any:
+    def _fit_model(self, Z: np.ndarray, y: np.ndarray, w: np.ndarray, mult: np.ndarray,
+                   segments: np.ndarray | None = None) -> Any:
         return _EKNN.fit(Z, y, w, mult, n=self.n_classes, **self._eknn_params())
 
     @classmethod

@@ -641,6 +641,29 @@ class TreeEnsemble:
         return {k: getattr(self, k) for k in self.ARRAYS}
 
 
+#: Fewest training segments for which the boosting holds some out for its early stopping.
+MIN_SEGMENTS_TO_HOLD_OUT = 20
+
+
+def _held_out_segments(y: np.ndarray, segments: np.ndarray | None, fraction: float | None,
+                       seed: int | None) -> np.ndarray | None:
+    """Rows of the seeded held-out segments (``fraction`` of them), or None where there is
+    no split to make: no fraction or segments, too few segments, or a class missing on
+    either side."""
+    if fraction is None or segments is None:
+        return None
+    uniq = np.unique(segments)
+    n_val = int(round(fraction * len(uniq)))
+    if len(uniq) < MIN_SEGMENTS_TO_HOLD_OUT or n_val < 1:
+        return None
+    rng = np.random.default_rng(0 if seed is None else int(seed))
+    held = np.isin(segments, rng.permutation(uniq)[:n_val])
+    classes = np.unique(y)
+    if len(np.unique(y[held])) < len(classes) or len(np.unique(y[~held])) < len(classes):
+        return None
+    return held
+
+
 class _Boosting:
     """Gradient-boosted trees, predicted from the exported :class:`TreeEnsemble`."""
 
@@ -651,8 +674,11 @@ class _Boosting:
 
     @classmethod
     def fit(cls, Z: np.ndarray, y: np.ndarray, w: np.ndarray, mult: np.ndarray, *,
-            max_iter: int, learning_rate: float, seed: int | None) -> _Boosting:
+            max_iter: int, learning_rate: float, seed: int | None,
+            segments: np.ndarray | None = None,
+            validation_fraction: float | None = None) -> _Boosting:
         from sklearn.ensemble import HistGradientBoostingClassifier
+        held = _held_out_segments(y, segments, validation_fraction, seed)
         # scikit-learn >= 1.6 bins weighted samples through one weighted percentile per bin
         # edge, which costs ~8x the whole fit for a few hundred features. Where the weight
         # per tau is the same everywhere (the usual case), the samples are repeated once per
@@ -662,8 +688,25 @@ class _Boosting:
         if np.ptp(per_tau) <= 1e-12 * per_tau.max():
             rep = np.repeat(np.arange(len(y)), mult)
             Z, y, sw = Z[rep], y[rep], None
-        clf = HistGradientBoostingClassifier(max_iter=max_iter, learning_rate=learning_rate,
-                                             random_state=seed).fit(Z, y, sample_weight=sw)
+            held = None if held is None else held[rep]
+        if held is None:
+            clf = HistGradientBoostingClassifier(
+                max_iter=max_iter, learning_rate=learning_rate, random_state=seed,
+                early_stopping="auto" if validation_fraction is None else False)
+            clf.fit(Z, y, sample_weight=sw)
+        else:
+            import inspect
+
+            if "X_val" not in inspect.signature(HistGradientBoostingClassifier.fit).parameters:
+                raise PrefixStatsError("The boosting source's validation_fraction needs "
+                                       "scikit-learn >= 1.6 (HistGradientBoostingClassifier.fit "
+                                       "with X_val); install it or set validation_fraction=None.")
+            clf = HistGradientBoostingClassifier(max_iter=max_iter, learning_rate=learning_rate,
+                                                 random_state=seed, early_stopping=True)
+            fit = ~held
+            clf.fit(Z[fit], y[fit], sample_weight=None if sw is None else sw[fit],
+                    X_val=Z[held], y_val=y[held],
+                    sample_weight_val=None if sw is None else sw[held])
         return cls(TreeEnsemble.from_sklearn(clf))
 
     def proba(self, Z: np.ndarray, n: int) -> np.ndarray:
@@ -934,7 +977,8 @@ class PrefixSequenceSource(EvidenceSource):
                                  f"fit(X, y, ...) or {self._owner}.load(path) before {what}().")
 
     # -- the classifier (subclasses) ---------------------------------------------------
-    def _fit_model(self, Z: np.ndarray, y: np.ndarray, w: np.ndarray, mult: np.ndarray) -> Any:
+    def _fit_model(self, Z: np.ndarray, y: np.ndarray, w: np.ndarray, mult: np.ndarray,
+                   segments: np.ndarray | None = None) -> Any:
         """Fit and return the classifier on standardised samples ``Z`` ``(M, F)``.
 
         ``w`` (mean 1) are the sample weights, ``mult`` the number of τ that
@@ -1072,7 +1116,13 @@ class PrefixSequenceSource(EvidenceSource):
         self.feature_scale_ = scale
         self.n_samples_ = int(len(w))
         Z = (F - mean) / scale
-        self._model = self._fit_model(Z, ys.astype(np.int64), w, mult)
+        import inspect
+
+        # the segment of every sample (for held-out validation); a subclass written
+        # against the older four-argument _fit_model is still called as before
+        extra = ({"segments": useg[keep]}
+                 if "segments" in inspect.signature(self._fit_model).parameters else {})
+        self._model = self._fit_model(Z, ys.astype(np.int64), w, mult, **extra)
         self.classes_ = np.unique(ys).astype(np.int64)
         return self
 
@@ -1279,8 +1329,9 @@ class PrefixStatsSource(PrefixSequenceSource):
     model : {"logistic", "boosting", "eknn"}, default "logistic"
         ``"logistic"``: scikit-learn ``LogisticRegression(C=C, max_iter=max_iter)``.
         ``"boosting"``: ``HistGradientBoostingClassifier(max_iter=max_iter,
-        learning_rate=learning_rate, random_state=seed)``, exported to a
-        :class:`TreeEnsemble` and predicted in numpy. ``"eknn"``: the
+        learning_rate=learning_rate, random_state=seed)``, early-stopped on
+        held-out segments (``validation_fraction``), exported to a
+        :class:`TreeEnsemble` and predicted in compiled code. ``"eknn"``: the
         evidential k-NN :class:`predictors.eknn.EKNN` with its defaults
         (:class:`predictors.eknn_source.EKNNSource` exposes its parameters).
     C : float, default 0.5
@@ -1289,6 +1340,18 @@ class PrefixStatsSource(PrefixSequenceSource):
         Solver iterations (logistic) or boosting iterations (boosting).
     learning_rate : float, default 0.1
         Shrinkage of the boosting.
+    validation_fraction : float in (0, 0.5] or None, default 0.1
+        Boosting only: this fraction of the training *segments* (seeded; all
+        the prefixes of a segment on one side) is held out, and the boosting
+        stops once their log-loss has not improved for 10 iterations.
+        scikit-learn's own early stopping (``None``: on above 10,000 samples,
+        a random tenth of the *rows*) validates on prefixes of the very
+        segments it trains on, and on copies of its training rows, so it stops
+        late: on the default simulated room after 177 iterations on average
+        against 113, and on the independent turn-taking stand-in it was
+        0.01-0.05 lower in F1 at every τ (``docs/results.md``). Falls back to
+        no early stopping where a held-out part or the rest would miss a class
+        or the fit has fewer than 20 segments.
     sample_taus : sequence of float, default (0.1, 0.2, ..., 1.0)
         The τ positions of each training segment's prefixes that are the
         training samples.
@@ -1318,6 +1381,7 @@ class PrefixStatsSource(PrefixSequenceSource):
 
     def __init__(self, name: str, frame: Frame, *, model: str = "logistic", C: float = 0.5,
                  max_iter: int = 200, learning_rate: float = 0.1,
+                 validation_fraction: float | None = 0.1,
                  sample_taus: Sequence[float] = DEFAULT_TAUS, time_feature: bool = True,
                  reliability: float = 1.0, seed: int | None = 0) -> None:
         self.name = name
@@ -1326,6 +1390,7 @@ class PrefixStatsSource(PrefixSequenceSource):
         self.C = C
         self.max_iter = max_iter
         self.learning_rate = learning_rate
+        self.validation_fraction = validation_fraction
         self.sample_taus = sample_taus
         self.time_feature = time_feature
         self.reliability = reliability
@@ -1337,13 +1402,20 @@ class PrefixStatsSource(PrefixSequenceSource):
         _check_pos_real(owner, "C", C)
         _check_pos_int(owner, "max_iter", max_iter)
         _check_pos_real(owner, "learning_rate", learning_rate)
+        vf = validation_fraction
+        if vf is not None and not (_is_real(vf) and 0.0 < float(vf) <= 0.5):
+            raise _bad(owner, "validation_fraction", "None or a fraction in (0, 0.5]", vf)
 
-    def _fit_model(self, Z: np.ndarray, y: np.ndarray, w: np.ndarray, mult: np.ndarray) -> Any:
+    def _fit_model(self, Z: np.ndarray, y: np.ndarray, w: np.ndarray, mult: np.ndarray,
+                   segments: np.ndarray | None = None) -> Any:
         if self.model == "logistic":
             return _Logistic.fit(Z, y, w, mult, C=float(self.C), max_iter=int(self.max_iter))
         if self.model == "boosting":
+            vf = getattr(self, "validation_fraction", None)
             return _Boosting.fit(Z, y, w, mult, max_iter=int(self.max_iter),
-                                 learning_rate=float(self.learning_rate), seed=self.seed)
+                                 learning_rate=float(self.learning_rate), seed=self.seed,
+                                 segments=segments,
+                                 validation_fraction=None if vf is None else float(vf))
         return _EKNN.fit(Z, y, w, mult, n=self.n_classes, seed=self.seed, standardize=False)
 
     @classmethod

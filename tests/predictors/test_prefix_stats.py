@@ -333,9 +333,24 @@ def test_reliability_discounts_the_same_classifier():
 class Recording(PrefixStatsSource):
     """Keeps what the classifier was fitted on."""
 
-    def _fit_model(self, Z, y, w, mult):
+    def _fit_model(self, Z, y, w, mult, segments=None):
         self.seen_fit = (Z, y, w, mult)
+        self.seen_segments = segments
+        return super()._fit_model(Z, y, w, mult, segments)
+
+
+class OldStyle(PrefixStatsSource):
+    """A subclass written against the four-argument _fit_model."""
+
+    def _fit_model(self, Z, y, w, mult):
+        self.called = True
         return super()._fit_model(Z, y, w, mult)
+
+
+def test_a_four_argument_fit_model_override_is_still_called():
+    X, y, lengths = toy(12, 12, seed=3)
+    src = OldStyle("old", FRAME).fit(X, y, lengths=lengths)
+    assert src.called and src.evaluate(X[:2]).batch_shape == (2, 12)
 
 
 def test_training_samples_are_the_tau_prefixes_each_segment_weighing_the_same():
@@ -367,6 +382,42 @@ def test_training_samples_are_the_tau_prefixes_each_segment_weighing_the_same():
                                     for i in range(12)])
     np.testing.assert_allclose(np.bincount(seg, weights=w), w.sum() / 12, atol=1e-12)
     assert mult.sum() == sum(int((counts[i, idx[i]] > 0).sum()) for i in range(12))
+    np.testing.assert_array_equal(src.seen_segments, seg)     # each sample's segment
+
+
+def test_boosting_stops_early_on_held_out_segments_only():
+    """The early stopping validates on whole held-out segments (never on prefixes of a
+    segment it trains on), seeded; with too few segments it does not stop early."""
+    from predictors.prefix_stats import MIN_SEGMENTS_TO_HOLD_OUT, _held_out_segments
+
+    X, y, lengths = toy(60, 12, seed=8)
+    src = Recording("b", FRAME, model="boosting", max_iter=300, learning_rate=0.3).fit(
+        X, y, lengths=lengths)
+    segs = src.seen_segments
+    held = _held_out_segments(src.seen_fit[1], segs, 0.1, 0)
+    assert held is not None and held.any() and (~held).any()
+    for g in np.unique(segs):                    # a segment is wholly on one side
+        assert len(np.unique(held[segs == g])) == 1
+    assert len(np.unique(segs[held])) == 6       # a tenth of the 60 segments
+    assert src._model.trees.n_iter < 300         # it stopped, on an easy toy problem
+    again = Recording("b", FRAME, model="boosting", max_iter=300, learning_rate=0.3).fit(
+        X, y, lengths=lengths)
+    np.testing.assert_array_equal(again._model.trees.value, src._model.trees.value)
+    plain = Recording("b", FRAME, model="boosting", max_iter=300, learning_rate=0.3,
+                      validation_fraction=None).fit(X, y, lengths=lengths)
+    assert plain._model.trees.n_iter == 300      # under 10,000 samples: scikit-learn's 'auto'
+    few = toy(MIN_SEGMENTS_TO_HOLD_OUT - 1, 12, seed=8)
+    small = make("boosting", max_iter=40).fit(few[0], few[1], lengths=few[2])
+    assert small._model.trees.n_iter == 40       # too few segments to hold any out
+    assert _held_out_segments(np.array([0, 0, 1]), np.array([0, 1, 2]), None, 0) is None
+
+
+@pytest.mark.parametrize("bad", [0.0, 0.6, -0.1, "0.1", True])
+def test_validation_fraction_is_checked(bad):
+    with pytest.raises((ValueError, TypeError), match=r"'validation_fraction' parameter of "
+                                                      r".* must be None or a fraction in "
+                                                      r"\(0, 0\.5\]"):
+        make("boosting", validation_fraction=bad)
 
 
 def test_a_zero_sample_weight_is_leaving_the_segment_out():
