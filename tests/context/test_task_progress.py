@@ -35,7 +35,7 @@ def test_expected_length_ignores_the_true_length():
     tp = TaskProgress(expected_length=20)
     a = tp.evaluate(None, state=FusionState(lengths=np.array(5), batch_shape=(30,)))
     b = tp.evaluate(None, state=FusionState(batch_shape=(30,)))
-    np.testing.assert_array_equal(a.values, b.values)
+    np.testing.assert_array_equal(a.values, b.values)   # exact: the same code on the same expected length and shape
     assert b.values[19, 2] == pytest.approx(0.6) and b.values[29, 2] == pytest.approx(0.6)
 
 

@@ -77,7 +77,7 @@ def test_impossible_history_masked_frames_and_step():
     src.reset((2,))
     for t in range(3):
         s = src.step(x[:, t], dropped=mask[:, t])
-        np.testing.assert_array_equal(s.values, m.values[:, t])
+        np.testing.assert_array_equal(s.values, m.values[:, t])   # exact: step and evaluate share _values, per row
 
 
 def test_errors():
