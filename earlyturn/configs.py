@@ -210,6 +210,12 @@ class StackSettings:
     time_dependent: bool = True
     penalty: float = 1e-4
     lost_sensor_copies: bool = True
+    #: Reference prefixes of the EK-NN source (a seeded class-stratified subsample;
+    #: :class:`predictors.eknn_source.EKNNSource` ``max_train``). 2,500 rather than the
+    #: classifier's default 5,000 keeps ``earlyturn run`` within its budget: the search
+    #: costs in proportion, the fit's leave-one-out search with the square, and the fitted
+    #: discounts kept the source's reliability low in fold 0 of the default room (at most 0.66).
+    eknn_references: int = 2500
 
 
 @dataclass(frozen=True)

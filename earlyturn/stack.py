@@ -96,10 +96,14 @@ def source_names(candidates: Sequence[str], sensors: Sequence[str]) -> list[str]
     return out
 
 
-def _prefix_source(name: str, frame: Any, seed: int) -> Any:
+def _prefix_source(name: str, frame: Any, seed: int, eknn_references: int | None = None) -> Any:
     from predictors.prefix_stats import PrefixStatsSource
 
     kind = name.split(":", 1)[0]
+    if kind == "eknn" and eknn_references is not None:
+        from predictors.eknn_source import EKNNSource
+
+        return EKNNSource(name, frame, max_train=int(eknn_references), seed=int(seed))
     return PrefixStatsSource(name, frame, model=kind, seed=int(seed))
 
 
@@ -216,7 +220,8 @@ class LearnedFusion:
             kind, _, where = name.partition(":")
             if kind in ("lstm", "context"):
                 continue
-            src = _prefix_source(name, self.frame, seed)
+            src = _prefix_source(name, self.frame, seed,
+                                 getattr(self.config.stack, "eknn_references", None))
             part = seg if where == "all" else seg.select_sensor(where)
             src.fit(np.asarray(part.X, dtype=np.float64), np.asarray(seg.y),
                     lengths=np.asarray(seg.lengths), groups=np.asarray(seg.subject))
@@ -437,7 +442,7 @@ class LearnedFusion:
              sensors: Sequence[str]) -> LearnedFusion:
         from evidence.calibration import FusionCalibrator
 
-        from predictors.prefix_stats import PrefixStatsSource
+        from predictors.prefix_stats import PrefixSequenceSource
 
         d = Path(directory)
         path = d / "calibrator.json"
@@ -449,7 +454,7 @@ class LearnedFusion:
         if list(doc.get("names", [])) != out.names:
             raise StackError(f"The learned fusion file {path} fuses {doc.get('names')}, but the "
                              f"configuration asks for {out.names}.")
-        out.cheap_ = {n: PrefixStatsSource.load(d / n.replace(":", "__"))
+        out.cheap_ = {n: PrefixSequenceSource.load(d / n.replace(":", "__"))
                       for n in out.names if n.partition(":")[0] not in ("lstm", "context")}
         out.calibrator_ = FusionCalibrator.from_dict(doc["calibrator"])
         out.expected_length_ = float(doc["expected_length"])

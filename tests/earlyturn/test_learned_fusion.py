@@ -43,6 +43,28 @@ def _truncated(seg, k):
     return dc_replace(seg, X=X_, lengths=np.asarray(k, dtype=np.int64))
 
 
+def _score_gaps(model, test):
+    """Per-frame gap between the two largest class scores the labels are the arg-max of
+    (probabilities, or BetP of the fused masses), ``(N, L_max)``; inf for DTW (its labels come
+    from the DTW kernels, exact by construction, see tests/predictors/test_dtw.py)."""
+    from evidence import Mass
+
+    if hasattr(model, "proba_frames"):
+        p = np.asarray(model.proba_frames(test))
+    elif model.config.kind == "dtw":
+        return np.full(np.shape(test.X)[:2], np.inf)
+    else:
+        if model.config.combiner == "learned":
+            mass = Mass(model.frame_, model.learned(test)[0], validate=False)
+        elif model.config.combiner == "late_average":
+            mass = model._late_average_mass(test, "none")
+        else:
+            mass = model.run(test).fused
+        p = np.asarray(mass.pignistic(on_total_conflict="nan"))
+    top = np.sort(np.nan_to_num(p, nan=-1.0), axis=-1)
+    return top[..., -1] - top[..., -2]
+
+
 CAUSAL = [n for n in NAMED_CONFIGS
           if not (NAMED_CONFIGS[n].kind == "fusion" and NAMED_CONFIGS[n].combiner == "rule"
                   and NAMED_CONFIGS[n].context.enabled and NAMED_CONFIGS[n].context.length == "true")]
@@ -62,12 +84,19 @@ def test_every_configuration_is_causal_end_to_end(name, split):
     _, train, test = split
     model = X.make_model(tiny(name)).fit(train)
     whole = model.predict_frames(test)
+    # the labels of the cut and the whole segments come from two routes whose rounding may
+    # differ (torch's LSTM and the BLAS products on other lengths, float32 for the LSTM): compare
+    # them where the arg-max is clear (a gap of 1e-6 is far above those differences), or where
+    # there is no decision (-1, a vacuous mass, set rather than computed)
+    gap = _score_gaps(model, test)
     L = np.asarray(test.lengths)
     for tau in (0.1, 0.3, 0.6):
         k = np.maximum(1, np.ceil(tau * L - 1e-9)).astype(np.int64)
         cut = model.predict_frames(_truncated(test, k))
         rows = np.arange(len(L))
-        np.testing.assert_array_equal(cut[rows, k - 1], whole[rows, k - 1])
+        clear = (gap[rows, k - 1] > 1e-6) | (whole[rows, k - 1] == -1)
+        assert clear.mean() > 0.8, (name, tau)
+        np.testing.assert_array_equal(cut[rows, k - 1][clear], whole[rows, k - 1][clear])
 
 
 def test_the_papers_true_length_context_is_not_causal(split):
@@ -208,12 +237,32 @@ def test_every_sensor_dropped_leaves_only_the_context(learned, split):
             assert np.allclose(vals[:, :, j, 3], 1.0), name
 
 
+def test_the_eknn_source_keeps_the_configured_number_of_references(split, tmp_path):
+    from predictors.eknn_source import EKNNSource
+
+    from earlyturn.configs import ConfigError, StackSettings, load_config
+
+    _, train, test = split
+    cfg = tiny("fusion", stack=replace(StackSettings(), eknn_references=30))
+    m = X.make_model(cfg).fit(train)
+    src = m.ensure_stack().cheap_["eknn:all"]
+    assert isinstance(src, EKNNSource) and src.max_train == 30
+    assert len(src._model.model.reference_) == 30 < src.n_samples_   # subsampled to 30
+    toml = tmp_path / "c.toml"
+    toml.write_text('[evaluation]\nconfigs = ["fusion"]\n[fusion.stack]\neknn_references = 0\n')
+    with pytest.raises(ConfigError, match=r"stack\.eknn_references setting of configuration "
+                                          r"'fusion' must be an integer >= 1; got 0"):
+        load_config(toml)
+
+
 def test_fitted_values_are_kept_for_the_same_test_and_mask_only(learned, split):
     _, _, test = split
     stack = learned.stack_
     pad = np.arange(np.asarray(test.X).shape[1])[None, :] >= np.asarray(test.lengths)[:, None]
     smask = np.repeat(pad[:, :, None], len(learned.sensors_), 2)
     first = stack.fitted_values(learned, test, smask)
+    # exact by construction: fitted_values keeps what stack.values computed for the same model,
+    # test set and mask (the same code on the same shapes), here and for `other` below
     np.testing.assert_array_equal(
         first, stack.values(learned, test, smask, stack.cheap_, stack.expected_length_))
     assert not first.flags.writeable                      # shared: nobody may write into it
@@ -260,12 +309,17 @@ def test_saved_learned_fusion_predicts_the_same(learned, split, tmp_path):
     b, kb = back.learned(test)
     np.testing.assert_allclose(b, a, rtol=0, atol=1e-12)
     np.testing.assert_allclose(kb, ka, rtol=0, atol=1e-12)
-    np.testing.assert_array_equal(back.predict(test), learned.predict(test))
+    # labels of the loaded and the fitted model (masses equal to 1e-12, not bit for bit):
+    # compared where BetP's arg-max is clear
+    want = learned.predict_frames(test)
+    clear = (_score_gaps(learned, test) > 1e-9) | (want == -1)
+    assert clear.mean() > 0.8
+    np.testing.assert_array_equal(back.predict_frames(test)[clear], want[clear])
     smask = np.zeros(np.shape(test.X)[:2] + (len(learned.sensors_),), dtype=bool)
     pa, ala = learned.stack_.health(test, smask)
     pb, alb = back.stack_.health(test, smask)
-    np.testing.assert_array_equal(pb, pa)
-    np.testing.assert_array_equal(alb, ala)
+    np.testing.assert_array_equal(pb, pa)     # exact: a file round trip of the health model,
+    np.testing.assert_array_equal(alb, ala)   # the same code on the same shapes
 
 
 def test_single_models_see_dropout_through_imputation(split):
@@ -291,7 +345,12 @@ def test_late_average_is_the_mean_probability_of_the_sensors_present(split):
     p = np.mean([np.asarray(m.sources_[s].predict_proba(feats[s], np.asarray(test.lengths)))
                  for s in m.sensors_], axis=0)
     want = np.where(np.asarray(test.valid), np.argmax(np.nan_to_num(p, nan=-1), -1), -1)
-    np.testing.assert_array_equal(got, want)
+    # the model averages BetP of the sources' masses, this test their probabilities (another
+    # order of operations): compare the labels where the arg-max is clear
+    top = np.sort(np.nan_to_num(p, nan=-1), axis=-1)
+    clear = (top[..., -1] - top[..., -2] > 1e-9) | (want == -1)
+    assert clear.mean() > 0.8
+    np.testing.assert_array_equal(got[clear], want[clear])
 
 
 def test_diagnostics_pool_into_numbers(learned, split):
@@ -342,6 +401,7 @@ def test_interval_reliability_reaches_the_coverage_and_keeps_the_decision():
     assert binned_coverage(y, w) == pytest.approx(cov)
     # the widened masses decide as the narrow ones (BetP' = r BetP + (1 - r)/2)
     bet = lambda v: v[:, 2] + v[:, 3] / 2
+    # exact: elementwise IEEE arithmetic (no BLAS, no reductions), the same on every CPU
     np.testing.assert_array_equal(bet(w) > 0.5, bet(fused[:, -1]) > 0.5)
     # masses that already cover keep r = 1
     assert interval_reliability(np.stack([0 * q, 0 * q, 0 * q, 1 + 0 * q], -1), y, at, 0.9)[0] \
