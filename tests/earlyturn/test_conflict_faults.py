@@ -76,6 +76,7 @@ def test_the_measurement_is_causal_and_reports_every_fault(fitted, recs):
     Xf[0, :L] = inject_window_fault(X[0, :L], np.array([0, 1]), "noise", L // 3, 2 * L // 3,
                                     np.random.default_rng(0))
     a, b = fitted.run(X, test.lengths), fitted.run(Xf, test.lengths)
+    # exact by construction: the same shapes through the same code, and the detector is causal
     np.testing.assert_array_equal(a.conflict[0, : L // 3], b.conflict[0, : L // 3])
     g = res["agreement"]
     assert 0 <= g["share_disagree"] <= 1 and g["K_agree"] is not None

@@ -89,7 +89,7 @@ def test_save_load_round_trip(fitted, test_recs, tmp_path):
     assert path.name == "continuous.json" and (tmp_path / "model" / "continuous.npz").exists()
     again = ContinuousFusion.load(tmp_path / "model")
     a, b = fitted.run(test_recs.X, test_recs.lengths), again.run(test_recs.X, test_recs.lengths)
-    np.testing.assert_array_equal(a.mass, b.mass)
+    np.testing.assert_array_equal(a.mass, b.mass)   # exact: a file round trip, same code and shapes
     assert again.rule_ == fitted.rule_
     with np.load(tmp_path / "model" / "continuous.npz", allow_pickle=False) as npz:
         assert all(npz[k].dtype != object for k in npz.files)

@@ -97,6 +97,7 @@ def test_saved_fusion_model_predicts_the_same(fusion, split, tmp_path):
     assert manifest["channels"]["myo"] == ["myo.c0", "myo.c1"]
     back = X.load_fusion_model(tmp_path / "m")
     assert back.config == fusion.config
+    # exact: the loaded model holds the same weights and runs the same code on the same shapes
     assert np.array_equal(back.predict(test, X.TAUS), fusion.predict(test, X.TAUS))
 
 

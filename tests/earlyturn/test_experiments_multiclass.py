@@ -139,7 +139,7 @@ def test_on_the_papers_frame_the_set_is_requesting_the_same_numbers():
     a = TaskProgress(frame=frame).evaluate(None, state=state).values
     b = TaskProgress(frame=frame, hypothesis=event_hypotheses(frame)).evaluate(
         None, state=state).values
-    np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(a, b)   # exact: the default hypothesis is event_hypotheses(frame), the same call
 
 
 def test_the_fusion_models_context_is_on_the_event_set():
