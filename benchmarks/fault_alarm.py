@@ -31,9 +31,12 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from earlyturn.diagnostics import FAULT_SEGMENTS, FAULTS, auroc, inject_fault  # noqa: E402
+from earlyturn.diagnostics import FAULTS, auroc, inject_fault  # noqa: E402
 from predictors.health import SensorHealth  # noqa: E402
 from predictors.segments import Segments  # noqa: E402
+
+#: Test segments per fold into which faults are injected (the run's diagnostics take 24).
+FAULT_SEGMENTS = 48
 
 
 def evaluate(path: Path, seed: int = 0, max_folds: int | None = None) -> dict:

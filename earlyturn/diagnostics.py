@@ -43,8 +43,11 @@ FAULTS = ("stuck", "noise", "offset", "swap")
 #: (:class:`predictors.health.SensorHealth`, belief that some sensor is faulty).
 FAULT_SCORES = ("conflict", "disagreement", "health")
 
-#: Test segments per fold (a seeded subset) into which faults are injected.
-FAULT_SEGMENTS = 48
+#: Test segments per fold (a seeded subset) into which faults are injected: 24, pooled
+#: over the folds of ``earlyturn run`` 288 segments x 12 sensor-fault pairs (48 until the
+#: run's 10-minute budget asked for the 2.5 s a fold they cost; ``benchmarks/fault_alarm.py``
+#: keeps 48).
+FAULT_SEGMENTS = 24
 
 _EPS = 1e-6
 
