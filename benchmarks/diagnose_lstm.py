@@ -36,7 +36,8 @@ causes one at a time against the ``lstm`` configuration (budget preset
 ==================  ============================================================
 
 Every variant changes one thing and keeps the rest of the baseline (seed 0,
-32 units, Adam 1e-3, batch 128, ``max_epochs=30, patience=4``, 2 of the 11
+32 units, Adam 1e-3, batch 128, ``max_epochs=30, patience=4`` (the ``run`` preset
+when the results were made; 25 epochs since session 6), 2 of the 11
 training subjects for early stopping). The predictions of the fixed folds are
 pooled and F1 of class 1 (requesting) is computed at τ = 0.1 … 1.0
 (:func:`predictors.evaluation.f1_at_taus`).

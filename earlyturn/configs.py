@@ -435,12 +435,15 @@ def get_config(name: str, **overrides: Any) -> ModelConfig:
 def budget(config: ModelConfig, preset: str) -> ModelConfig:
     """The configuration with the training budget of a preset.
 
-    ``"run"`` keeps ``earlyturn run`` (12 folds x 3 configurations, five LSTMs
-    a fold) within 10 minutes on 2 cores; ``"reproduce"`` allows more epochs
-    and a larger template search; ``"test"`` is tiny (a couple of epochs).
+    ``"run"`` keeps ``earlyturn run`` (12 folds, seven configurations, four
+    LSTMs a fold) within 10 minutes on 2 cores: 25 epochs at most and a
+    template searched among 80 segments per class (30 and 120 until session
+    6, when the run took 10 min 29 s from a fresh cache; ``docs/results.md``);
+    ``"reproduce"`` allows more epochs and a larger template search;
+    ``"test"`` is tiny (a couple of epochs).
     """
     presets = {
-        "run": (LSTMSettings(max_epochs=30, patience=4), 120),
+        "run": (LSTMSettings(max_epochs=25, patience=4), 80),
         "reproduce": (LSTMSettings(max_epochs=40, patience=5), 200),
         "test": (LSTMSettings(max_epochs=2, patience=1, batch_size=64), 20),
         "paper": (LSTMSettings(max_epochs=200, patience=20), None),

@@ -217,6 +217,10 @@ def _run_task(segments: Any, task: _Task) -> list[dict[str, Any]]:
     # threads (scikit-learn's OpenMP would otherwise take every core in every process)
     from threadpoolctl import threadpool_limits
 
+    import predictors.eknn as eknn
+
+    # the EK-NN's neighbour selection has a thread pool of its own
+    eknn.SEARCH_THREADS = max(1, first.lstm.threads)
     with threadpool_limits(limits=max(1, first.lstm.threads)):
         return _run_task_limited(segments, task, first)
 
