@@ -274,6 +274,7 @@ class LearnedFusion:
                                                                           subj_cal))
             at_cal = np.concatenate([at, at])
             n_lost = int(len(lost))
+        t_vals = time.perf_counter() - t0 - t_inner
         cal = self._calibrator(l_med)
         cal.fit(vals, y_cal, len_cal, at_cal)
         self.calibrator_ = cal
@@ -300,7 +301,10 @@ class LearnedFusion:
             "validation_coverage": coverage,
             "reliability": self.reliability_table(l_med),
             "half_life_frames": _finite_or_none(getattr(cal, "half_life_", None)),
+            # calibration = validation_masses (the sources on the held-out subjects, and
+            # their lost-sensor copies) + the calibrator's fit
             "seconds": {"inner_sources": t_inner, "calibration": t_cal,
+                        "validation_masses": t_vals, "calibrator_fit": t_cal - t_vals,
                         "interval_cross_fit": t_cross, "health": t_h,
                         "refit": time.perf_counter() - t0 - t_inner - t_cal - t_cross - t_h},
         }
