@@ -189,3 +189,35 @@ def test_teaser_benchmark_runs_quick_and_writes_its_results(tmp_path):
     assert md.startswith("# TEASER (aeon)") and "| ItalyPowerDemand |" in md and "TEASER forced" in md
     assert " nan" not in md and "nan /" not in md  # every figure is a number
     assert "TEASER" in text
+
+
+def test_boosting_early_stopping_benchmark_compares_the_two_stoppings(tmp_path, monkeypatch):
+    """boosting_early_stopping.py on a toy file: both variants on the same folds, and the
+    scikit-learn-default variant really fits without held-out segments."""
+    import importlib.util
+    import json
+
+    from predictors.prefix_stats import PrefixStatsSource
+    from tests.earlyturn.test_experiments import toy_segments
+
+    seg = toy_segments(subjects=("a", "b", "c"), per_class=12, length=24, seed=5)
+    path = seg.save(tmp_path / "toy.npz")
+    spec = importlib.util.spec_from_file_location(
+        "boosting_early_stopping", BENCH / "boosting_early_stopping.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    seen = []
+    original = PrefixStatsSource.__init__
+
+    def spy(self, *args, **kw):
+        original(self, *args, **kw)
+        seen.append(self.validation_fraction)
+
+    monkeypatch.setattr(PrefixStatsSource, "__init__", spy)
+    assert mod.main([str(path), "--jobs", "1", "--out", str(tmp_path / "b")]) == 0
+    doc = json.loads((tmp_path / "b.json").read_text())
+    rows = doc["sets"]["toy.npz"]
+    assert set(rows) == set(mod.VARIANTS)
+    assert all(len(r["pooled_f1"]) == 10 for r in rows.values())
+    assert 0.1 in seen and None in seen          # one fit each way at least
+    assert "held-out segments" in (tmp_path / "b.md").read_text()
