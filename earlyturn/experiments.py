@@ -219,10 +219,14 @@ def _run_task(segments: Any, task: _Task) -> list[dict[str, Any]]:
 
     import predictors.eknn as eknn
 
-    # the EK-NN's neighbour selection has a thread pool of its own
-    eknn.SEARCH_THREADS = max(1, first.lstm.threads)
-    with threadpool_limits(limits=max(1, first.lstm.threads)):
-        return _run_task_limited(segments, task, first)
+    # the EK-NN's neighbour selection has a thread pool of its own; restored afterwards,
+    # since with n_jobs=1 the task runs in the caller's process
+    threads, eknn.SEARCH_THREADS = eknn.SEARCH_THREADS, max(1, first.lstm.threads)
+    try:
+        with threadpool_limits(limits=max(1, first.lstm.threads)):
+            return _run_task_limited(segments, task, first)
+    finally:
+        eknn.SEARCH_THREADS = threads
 
 
 def _run_task_limited(segments: Any, task: _Task, first: ModelConfig) -> list[dict[str, Any]]:

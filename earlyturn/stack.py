@@ -136,6 +136,7 @@ class LearnedFusion:
         self.expected_length_: float = 40.0
         self.health_: Any = None
         self.info_: dict[str, Any] = {}
+        self._memo: tuple[Any, ...] | None = None    # fitted_values' last result
 
     # -- the sources' masses --------------------------------------------------------------
     def values(self, model: Any, seg: Any, smask: np.ndarray, cheap: dict[str, Any],
@@ -220,8 +221,7 @@ class LearnedFusion:
             kind, _, where = name.partition(":")
             if kind in ("lstm", "context"):
                 continue
-            src = _prefix_source(name, self.frame, seed,
-                                 getattr(self.config.stack, "eknn_references", None))
+            src = _prefix_source(name, self.frame, seed, self.config.stack.eknn_references)
             part = seg if where == "all" else seg.select_sensor(where)
             src.fit(np.asarray(part.X, dtype=np.float64), np.asarray(seg.y),
                     lengths=np.asarray(seg.lengths), groups=np.asarray(seg.subject))
@@ -406,7 +406,7 @@ class LearnedFusion:
         and an equal ``smask``): a fold asks for the clean test masses twice,
         for its predictions and for its diagnostics.
         """
-        memo = getattr(self, "_memo", None)
+        memo = self._memo
         if memo is not None and memo[0] is seg and memo[1] is model \
                 and memo[2].shape == smask.shape and np.array_equal(memo[2], smask):
             return memo[3]

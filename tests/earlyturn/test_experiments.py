@@ -218,3 +218,16 @@ def test_model_kinds_and_labels():
 def test_model_config_round_trips_through_a_dict():
     cfg = budget(get_config("fusion", sources=("myo",)), "test")
     assert ModelConfig.from_dict(cfg.to_dict()) == cfg
+
+
+def test_a_fold_run_in_the_callers_process_leaves_the_eknn_threads_as_they_were():
+    import predictors.eknn as eknn
+
+    seg = toy_segments(subjects=("a", "b", "c"), per_class=6, length=20, seed=2)
+    before = eknn.SEARCH_THREADS
+    eknn.SEARCH_THREADS = before + 3
+    try:
+        X.evaluate_configs(seg, [budget(get_config("logistic"), "test")], taus=(0.5, 1.0), n_jobs=1)
+        assert eknn.SEARCH_THREADS == before + 3
+    finally:
+        eknn.SEARCH_THREADS = before
